@@ -1,0 +1,31 @@
+"""``make bench``: run every benchmark part and write results under bench/results (or the given folder)."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from pathlib import Path
+
+PARTS = ["logic", "perception"]
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(prog="python -m bench")
+    parser.add_argument("parts", nargs="*", default=PARTS, help=f"parts to run (default: {' '.join(PARTS)})")
+    parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results")
+    args = parser.parse_args()
+    for part in args.parts:
+        try:
+            module = importlib.import_module(f"bench.{part}")
+        except ModuleNotFoundError as exc:
+            print(f"bench: skipping {part}: {exc}", file=sys.stderr)
+            continue
+        print(f"== {part}", flush=True)
+        module.run(args.out)
+        print((args.out / f"{part}.md").read_text(), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,21 @@
+"""Settings shared by every server: where to listen."""
+
+from __future__ import annotations
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class ServerSettings(BaseSettings):
+    """Network settings of a GuardAD server process. Environment prefix ``GUARDAD_``."""
+
+    model_config = SettingsConfigDict(env_prefix="GUARDAD_", extra="ignore", frozen=True, use_attribute_docstrings=True)
+
+    host: str = "127.0.0.1"
+    """Interface the HTTP server binds to."""
+
+    port: int = Field(default=8080, ge=0, le=65535)
+    """HTTP port (0 picks a free one)."""
+
+    max_body_bytes: int = Field(default=8 * 1024 * 1024, ge=1024)
+    """Largest request body accepted, in bytes (larger ones get 413 before they are parsed)."""

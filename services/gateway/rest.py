@@ -1,0 +1,30 @@
+"""The gateway's REST transport: converts JSON to domain types, calls the core, converts back."""
+
+from __future__ import annotations
+
+from fastapi import FastAPI
+
+from services.core.domain import Decision, Step
+from services.core.rest import BodySizeLimit, install_error_handlers
+from services.core.settings import ServerSettings
+from services.gateway.core import LocalGuard
+
+
+def create_app(settings: ServerSettings, core: LocalGuard) -> FastAPI:
+    app = FastAPI(title="GuardAD", version="0.1.0", description="Safety guard for driving MLLMs.")
+    install_error_handlers(app)
+
+    @app.get("/health/live")
+    async def live() -> dict[str, str]:
+        return {"status": "live"}
+
+    @app.get("/health/ready")
+    async def ready() -> dict[str, str]:
+        return {"status": "ready"}
+
+    @app.post("/v1/guard/check", response_model=Decision)
+    async def check(step: Step) -> Decision:
+        return core.check(step)
+
+    app.add_middleware(BodySizeLimit, limit=settings.max_body_bytes)
+    return app

@@ -1,0 +1,313 @@
+"""The safety-logic core: one step + its window -> predicates, Z_t, Zhat_t, and the violation check.
+
+Pure and synchronous: no I/O, no clock. The logic-state service wraps it with the session window store and the
+tracker; the gateway composes it with revision.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import orjson
+
+from services.core import action_space
+from services.core.domain import ALL_ACTIONS_MASK, Action, ConstraintState, Step, ViolatedConstraint
+from services.core.errors import InvalidInput, RuleError, TooLarge
+from services.logic import features
+from services.logic.actions import ParsedAction, Unparseable, parse_action
+from services.logic.features import Observed
+from services.logic.mln import CompiledMLN, Inference, Window
+from services.logic.rules import RuleSet, parse_rules
+from services.logic.settings import LogicSettings
+
+
+@dataclass(frozen=True, slots=True)
+class StepRecord:
+    """What the window keeps of one step: grounded entities, environment bits, Z_t and the active Zhat_t."""
+
+    seq: int
+    timestamp: float
+    env: int
+    entities: tuple[Observed, ...]
+    z: tuple[str, ...]
+    active: tuple[str, ...]
+    # Target-literal masks per entity, valid for the compiled rule set named by ``rules_id`` (a cache).
+    masks: tuple[int, ...] | None = field(default=None, compare=False)
+    rules_id: str = field(default="", compare=False)
+
+    def to_bytes(self) -> bytes:
+        return orjson.dumps(
+            {
+                "seq": self.seq,
+                "ts": self.timestamp,
+                "env": self.env,
+                "e": [[o.track, o.region, o.cls, o.cues, o.x, o.y, o.ttc, o.box] for o in self.entities],
+                "z": self.z,
+                "a": self.active,
+                "m": self.masks,
+                "r": self.rules_id,
+            }
+        )
+
+    @staticmethod
+    def from_bytes(data: bytes) -> StepRecord:
+        raw = orjson.loads(data)
+        return StepRecord(
+            seq=raw["seq"],
+            timestamp=raw["ts"],
+            env=raw["env"],
+            entities=tuple(_observed(e) for e in raw["e"]),
+            z=tuple(raw["z"]),
+            active=tuple(raw["a"]),
+            masks=tuple(raw["m"]) if raw.get("m") is not None else None,
+            rules_id=raw.get("r", ""),
+        )
+
+
+def _observed(raw: list[Any]) -> Observed:
+    track, region, cls, cues, x, y, ttc, box = raw
+    return Observed(
+        str(track), int(region), int(cls), int(cues), x, y, ttc, tuple(box) if box is not None else None
+    )
+
+
+class Assessment:
+    """The logic's verdict on one step's proposed action. Explanations and the state list are built on demand,
+    so the hot path only pays for the check itself."""
+
+    __slots__ = (
+        "base",
+        "record",
+        "marginals",
+        "active",
+        "hard_allowed",
+        "soft_allowed",
+        "violated_indices",
+        "inference",
+        "_logic",
+        "_violated",
+        "_state",
+    )
+
+    def __init__(
+        self,
+        logic: SafetyLogic,
+        base: ParsedAction | Unparseable,
+        record: StepRecord,
+        inference: Inference,
+        active: tuple[bool, ...],
+        hard_allowed: int,
+        soft_allowed: int,
+        violated_indices: tuple[int, ...],
+    ) -> None:
+        self._logic = logic
+        self.base = base
+        self.record = record
+        self.inference = inference
+        self.marginals = inference.marginals
+        self.active = active
+        self.hard_allowed = hard_allowed  # actions every active hard constraint allows
+        self.soft_allowed = soft_allowed  # actions every active soft constraint allows
+        self.violated_indices = violated_indices
+        self._violated: tuple[ViolatedConstraint, ...] | None = None
+        self._state: tuple[ConstraintState, ...] | None = None
+
+    @property
+    def violation(self) -> bool:
+        """δ_t: the base action breaks an active constraint (an unparseable action counts as a violation)."""
+        return isinstance(self.base, Unparseable) or bool(self.violated_indices)
+
+    @property
+    def violated(self) -> tuple[ViolatedConstraint, ...]:
+        if self._violated is None:
+            self._violated = self._logic.explain(self.violated_indices, self.inference)
+        return self._violated
+
+    @property
+    def state(self) -> tuple[ConstraintState, ...]:
+        """Zhat_t: every constraint's marginal and whether it is active."""
+        if self._state is None:
+            names = self._logic.constraint_names
+            self._state = tuple(
+                ConstraintState.model_construct(constraint=name, probability=round(p, 6), active=on)
+                for name, p, on in zip(names, self.marginals, self.active, strict=True)
+            )
+        return self._state
+
+    @property
+    def safe_mask(self) -> int:
+        """The actions a final answer may take: all active hard constraints, and the soft ones where possible."""
+        both = self.hard_allowed & self.soft_allowed
+        return both if both else self.hard_allowed
+
+
+class SafetyLogic:
+    """Predicates -> Z_t (Horn rules) -> Zhat_t (nMLN over the window) -> δ_t, for one rule set."""
+
+    def __init__(self, rules: RuleSet, settings: LogicSettings | None = None) -> None:
+        self.settings = settings or LogicSettings()
+        self.rules = rules
+        self.mln = CompiledMLN(rules, max_component_atoms=self.settings.max_component_atoms)
+        self.thresholds = features.CueThresholds.from_settings(self.settings)
+        self._decls = rules.constraints
+        self._activation = tuple(
+            c.threshold if c.threshold is not None else self.settings.activation_threshold
+            for c in self._decls
+        )
+
+    @classmethod
+    def from_settings(cls, settings: LogicSettings) -> SafetyLogic:
+        return cls(load_rules(settings.rules_path, settings), settings)
+
+    @property
+    def constraint_names(self) -> tuple[str, ...]:
+        return self.mln.constraint_names
+
+    def assess(
+        self,
+        step: Step,
+        history: Sequence[StepRecord] = (),
+        *,
+        order: int | None = None,
+        tracks: Sequence[str] | None = None,
+        velocities: Sequence[tuple[float, float] | None] | None = None,
+    ) -> Assessment:
+        """Evaluate one step. ``history`` holds earlier steps of the session, oldest first; ``order`` (n)
+        defaults to the settings'; ``tracks`` gives stable ids (from a tracker) in entity order, and
+        ``velocities`` motion estimates for entities that carry none."""
+        n = self.settings.order if order is None else order
+        if len(step.entities) > self.settings.max_entities:
+            raise TooLarge(
+                f"{len(step.entities)} entities in one step; the limit is {self.settings.max_entities}"
+            )
+        past = list(history[-(n - 1) :]) if n > 1 else []
+        record, masks = self._ground(step, history[-1] if history else None, tracks, velocities)
+        fired, firings, counts = self.mln.current_z(record.env, masks)
+        window = Window(
+            envs=(record.env, *(r.env for r in reversed(past))),
+            zs=(frozenset(fired), *(self._z_indices(r) for r in reversed(past))),
+            entities=(masks, *(self._masks(r) for r in reversed(past))),
+        )
+        inference = self.mln.infer(window, counts, firings)
+        active = tuple(p >= thr for p, thr in zip(inference.marginals, self._activation, strict=True))
+        hard_allowed = soft_allowed = ALL_ACTIONS_MASK
+        for decl, on in zip(self._decls, active, strict=True):
+            if on:
+                if decl.hard:
+                    hard_allowed &= decl.allowed_mask
+                else:
+                    soft_allowed &= decl.allowed_mask
+        base = parse_action(step.action)
+        record = StepRecord(
+            record.seq,
+            record.timestamp,
+            record.env,
+            record.entities,
+            tuple(self.constraint_names[i] for i in sorted(fired)),
+            tuple(name for name, on in zip(self.constraint_names, active, strict=True) if on),
+            tuple(masks.values()),
+            self.mln.rules_id,
+        )
+        if isinstance(base, ParsedAction):
+            hits = self._breaking(base.action, active)
+        else:
+            hits = tuple(i for i, on in enumerate(active) if on)
+        return Assessment(self, base, record, inference, active, hard_allowed, soft_allowed, hits)
+
+    def _breaking(self, action: Action, active: tuple[bool, ...]) -> tuple[int, ...]:
+        bit = 1 << action.index
+        return tuple(
+            i
+            for i, (decl, on) in enumerate(zip(self._decls, active, strict=True))
+            if on and not decl.allowed_mask & bit
+        )
+
+    def violations(self, action: Action, assessment: Assessment) -> tuple[ViolatedConstraint, ...]:
+        """The active constraints that ``action`` breaks, with their reasons. Used again on revised actions."""
+        return self.explain(self._breaking(action, assessment.active), assessment.inference)
+
+    def explain(self, indices: Sequence[int], inference: Inference) -> tuple[ViolatedConstraint, ...]:
+        """Violated-constraint entries with their reasons and the ground atoms that put them in force."""
+        out = []
+        for i in indices:
+            decl = self._decls[i]
+            because: list[str] = []
+            seen: set[str] = set()
+            for fi, track, lag in inference.support[i]:
+                text = self.mln.explain(fi, track, lag)
+                if text not in seen:
+                    seen.add(text)
+                    because.append(text)
+            out.append(
+                ViolatedConstraint(
+                    constraint=decl.name,
+                    probability=round(inference.marginals[i], 6),
+                    hard=decl.hard,
+                    reason=decl.reason,
+                    because=tuple(because[:16]),
+                )
+            )
+        return tuple(out)
+
+    # --- grounding of one step -----------------------------------------------------------------------------
+    def _ground(
+        self,
+        step: Step,
+        previous: StepRecord | None,
+        tracks: Sequence[str] | None,
+        velocities: Sequence[tuple[float, float] | None] | None,
+    ) -> tuple[StepRecord, dict[str, int]]:
+        subset = self.settings.predicate_subset
+        env = features.environment_bits(step.environment, step.ego, self.thresholds)
+        if subset == "participants":
+            env = 0
+        entities: list[Observed] = []
+        if subset != "ego_static":
+            prev = {o.track: o for o in previous.entities} if previous is not None else {}
+            dt = step.timestamp - previous.timestamp if previous is not None else 0.0
+            for i, entity in enumerate(step.entities):
+                track = tracks[i] if tracks is not None else (entity.id or f"_{step.seq}_{i}")
+                velocity = velocities[i] if velocities is not None else None
+                if velocity is None and entity.velocity is None and entity.position is not None:
+                    velocity = features.finite_difference_velocity(prev, track, entity.position, dt)
+                entities.append(features.observe(entity, track, step.ego, self.thresholds, velocity))
+        masks = {o.track: self.mln.literal_mask(o) for o in entities}
+        if len(masks) != len(entities):
+            raise InvalidInput("entity ids must be unique within a step")
+        return StepRecord(step.seq, step.timestamp, env, tuple(entities), (), ()), masks
+
+    def _masks(self, record: StepRecord) -> dict[str, int]:
+        if record.masks is not None and record.rules_id == self.mln.rules_id:
+            return {o.track: m for o, m in zip(record.entities, record.masks, strict=True)}
+        return {o.track: self.mln.literal_mask(o) for o in record.entities}
+
+    def _z_indices(self, record: StepRecord) -> frozenset[int]:
+        index = self.mln.index
+        return frozenset(index[name] for name in record.z if name in index)
+
+
+def load_rules(path: Path, settings: LogicSettings | None = None) -> RuleSet:
+    """Read and parse a rule file, enforcing the configured size limits."""
+    settings = settings or LogicSettings()
+    try:
+        size = path.stat().st_size
+    except OSError as exc:
+        raise RuleError(
+            f"cannot read the rule file: {exc.strerror}", source=str(path), line=0, col=0
+        ) from exc
+    if size > settings.max_rules_bytes:
+        raise TooLarge(f"{path}: {size} bytes; the rule file limit is {settings.max_rules_bytes}")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise RuleError("the rule file is not UTF-8", source=str(path), line=0, col=exc.start) from exc
+    return parse_rules(text, source=str(path), max_formulas=settings.max_formulas)
+
+
+def conservative_action(assessment: Assessment) -> Action:
+    """The most conservative action satisfying every active hard constraint (and soft ones where possible)."""
+    base = assessment.base.action if isinstance(assessment.base, ParsedAction) else None
+    return action_space.most_conservative(assessment.safe_mask, base)

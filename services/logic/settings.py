@@ -1,0 +1,89 @@
+"""Settings of the logic (safety-state) service. Environment prefix ``GUARDAD_LOGIC_``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+DEFAULT_RULES = Path(__file__).parent / "rulesets" / "default.mln"
+
+PredicateSubset = Literal["all", "ego_static", "participants"]
+
+
+class LogicSettings(BaseSettings):
+    """How predicates are grounded, how far the logic looks back, and when a constraint counts as active."""
+
+    model_config = SettingsConfigDict(
+        env_prefix="GUARDAD_LOGIC_",
+        extra="ignore",
+        frozen=True,
+        use_attribute_docstrings=True,
+        populate_by_name=True,
+    )
+
+    rules_path: Path = DEFAULT_RULES
+    """Rule file (.mln syntax) to load; the shipped default covers lights, signs, VRUs, TTC, cut-ins, lanes."""
+
+    max_rules_bytes: int = Field(default=1_048_576, ge=1)
+    """Largest rule file accepted, in bytes."""
+
+    max_formulas: int = Field(default=10_000, ge=1)
+    """Most formulas a rule file may hold."""
+
+    order: int = Field(default=4, ge=1, le=64, alias="GUARDAD_LOGIC_N")
+    """n, the order of the Markov logic: steps the logic sees, the current one included (1 = first-order)."""
+
+    observations: int = Field(default=2, ge=1, le=64, alias="GUARDAD_LOGIC_K")
+    """k, how many recent observations are kept for re-querying the model (the window keeps max(n, k))."""
+
+    activation_threshold: float = Field(default=0.5, gt=0.0, le=1.0)
+    """A constraint is active when its marginal reaches this (soft constraints may declare their own)."""
+
+    predicate_subset: PredicateSubset = "all"
+    """Ablation: 'all', 'ego_static' (environment and ego predicates only) or 'participants' (targets only)."""
+
+    lane_half_width_m: float = Field(default=1.75, gt=0.0)
+    """Half the ego lane's width; lateral offsets beyond it are left/right regions."""
+
+    front_offset_m: float = Field(default=2.5, ge=0.0)
+    """Entities further ahead than this (x, metres) are in a front region; closer ones are alongside."""
+
+    alongside_rear_m: float = Field(default=10.0, ge=0.0)
+    """Entities alongside (left/right) reach back this far behind the ego; further back is 'rear'."""
+
+    near_distance_m: float = Field(default=10.0, gt=0.0)
+    """Distance under which the Near cue holds."""
+
+    motion_threshold_mps: float = Field(default=0.5, gt=0.0)
+    """Range rate (m/s) beyond which an entity is approaching or moving away."""
+
+    lateral_threshold_mps: float = Field(default=0.3, gt=0.0)
+    """Lateral speed (m/s) beyond which an entity is crossing or cutting in."""
+
+    static_threshold_mps: float = Field(default=0.5, gt=0.0)
+    """Ground speed (m/s) under which an entity is static (needs the ego speed)."""
+
+    ttc_threshold_s: float = Field(default=3.0, gt=0.0)
+    """Time-to-collision under which the Closing_Fast cue holds."""
+
+    ego_stopped_mps: float = Field(default=0.5, ge=0.0)
+    """Ego speed under which Ego_Stopped holds."""
+
+    ego_fast_mps: float = Field(default=15.0, gt=0.0)
+    """Ego speed over which Ego_Fast holds."""
+
+    max_entities: int = Field(default=256, ge=1)
+    """Most entities one step may carry."""
+
+    max_component_atoms: int = Field(default=14, ge=1, le=20)
+    """Largest group of coupled constraints inferred exactly (2^size assignments are enumerated)."""
+
+    session_ttl_s: float = Field(default=600.0, gt=0.0)
+    """Idle time after which a session's window expires."""
+
+    @property
+    def window_length(self) -> int:
+        return max(self.order, self.observations)

@@ -1,0 +1,210 @@
+"""Redis window store: shared by every replica; one session lives on one Redis Cluster slot.
+
+Key layout: ``{prefix}{tenant:session}:window``, a sorted set whose members are packed steps scored by seq.
+The braces are a Cluster hash tag (tenant and session are escaped so the tag is unambiguous). A step is one
+member, so it is written and read whole; the window's newest member is the last seq ever accepted (trimming
+drops the oldest only), so a single key per session is enough.
+"""
+
+from __future__ import annotations
+
+import struct
+from typing import Any, NoReturn
+
+from redis import exceptions as rx
+from redis.asyncio import BlockingConnectionPool, Redis
+from redis.asyncio.cluster import RedisCluster
+from redis.asyncio.retry import Retry
+from redis.backoff import NoBackoff
+
+from services.core.errors import InvalidInput, NotReady
+from services.logic.store.base import (
+    AppendResult,
+    AppendStatus,
+    SessionKey,
+    StoredStep,
+    WindowStore,
+    check_append_args,
+)
+
+# Errors that mean "Redis cannot serve now" (the caller degrades). Anything else (a WRONGTYPE key, a script
+# error) is a bug and propagates as is.
+_UNAVAILABLE: tuple[type[BaseException], ...] = (
+    rx.ConnectionError,  # refused, reset, pool exhausted, LOADING, max clients
+    rx.TimeoutError,
+    rx.ClusterError,
+    rx.ReadOnlyError,  # a replica promoted away from us mid-failover
+    rx.OutOfMemoryError,
+    rx.TryAgainError,
+    OSError,
+)
+
+# KEYS[1]: the window. ARGV: seq, packed step, header length, expected last seq ('' = empty window),
+# max_len, ttl in ms. Returns {status, stored member or false, window's last seq or false}.
+_APPEND_LUA = """
+local key = KEYS[1]
+local seq = tonumber(ARGV[1])
+local top = redis.call('ZRANGE', key, -1, -1, 'WITHSCORES')
+local last = false
+if top[2] then last = tonumber(top[2]) end
+local same = redis.call('ZRANGEBYSCORE', key, ARGV[1], ARGV[1])
+if same[1] then
+  local head = tonumber(ARGV[3])
+  if string.sub(same[1], 1, head) == string.sub(ARGV[2], 1, head) then
+    return {'DUPLICATE', same[1], last}
+  end
+  return {'SEQ_CONFLICT', same[1], last}
+end
+if last and seq <= last then
+  return {'STALE', false, last}
+end
+local expected = false
+if ARGV[4] ~= '' then expected = tonumber(ARGV[4]) end
+if expected ~= last then
+  return {'RACED', false, last}
+end
+redis.call('ZADD', key, ARGV[1], ARGV[2])
+local size = redis.call('ZCARD', key)
+local max_len = tonumber(ARGV[5])
+if size > max_len then
+  redis.call('ZREMRANGEBYRANK', key, 0, size - max_len - 1)
+end
+redis.call('PEXPIRE', key, ARGV[6])
+return {'APPENDED', false, seq}
+"""
+
+
+class RedisWindowStore(WindowStore):
+    """Window store in Redis (standalone, Sentinel or Cluster client). One round trip per read and append.
+
+    Every call is bounded by the client's socket timeouts; failures raise :class:`NotReady`. The pool
+    reconnects on the next call, so the store works again as soon as Redis is back.
+    """
+
+    def __init__(
+        self, client: Redis | RedisCluster, *, prefix: str = "guardad:", owns_client: bool = True
+    ) -> None:
+        if "{" in prefix or "}" in prefix:
+            raise InvalidInput(f"key prefix must not contain braces (they delimit the hash tag): {prefix!r}")
+        self._client = client
+        self._prefix = prefix
+        self._owns_client = owns_client
+        # EVALSHA, with SCRIPT LOAD and a second try when the server answers NOSCRIPT (restart, failover).
+        self._append_script = client.register_script(_APPEND_LUA)
+
+    @classmethod
+    def from_url(
+        cls,
+        url: str,
+        *,
+        prefix: str = "guardad:",
+        timeout_s: float = 0.05,
+        connect_timeout_s: float | None = None,
+        max_connections: int = 64,
+    ) -> RedisWindowStore:
+        """A store with its own pool. ``timeout_s`` bounds each socket read/write and the wait for a pooled
+        connection; ``connect_timeout_s`` (default: ``timeout_s``) bounds opening one."""
+        pool = BlockingConnectionPool.from_url(
+            url,
+            max_connections=max_connections,
+            timeout=timeout_s,
+            socket_timeout=timeout_s,
+            socket_connect_timeout=connect_timeout_s if connect_timeout_s is not None else timeout_s,
+            # No retries, explicitly (a plain Redis() retries 10 times with backoff up to 1 s): a retry would
+            # stretch a failure far past the timeout and could run an append twice. The pool still replaces
+            # dead connections before handing them out.
+            retry=Retry(NoBackoff(), 0),
+        )
+        return cls(Redis.from_pool(pool), prefix=prefix)
+
+    def redis_key(self, key: SessionKey) -> str:
+        """The Redis key holding ``key``'s window."""
+        return f"{self._prefix}{key.hash_tag}:window"
+
+    async def read(self, key: SessionKey) -> list[StoredStep]:
+        try:
+            members: list[bytes] = await self._client.zrange(self.redis_key(key), 0, -1)  # type: ignore[assignment]
+        except _UNAVAILABLE as exc:
+            _unavailable("read", exc)
+        return [_unpack(member) for member in members]
+
+    async def append(
+        self,
+        key: SessionKey,
+        step: StoredStep,
+        *,
+        expected_last_seq: int | None,
+        max_len: int,
+        ttl_s: float,
+    ) -> AppendResult:
+        check_append_args(expected_last_seq, max_len, ttl_s)
+        packed, head_len = _pack(step)
+        args = (
+            step.seq,
+            packed,
+            head_len,
+            "" if expected_last_seq is None else expected_last_seq,
+            max_len,
+            max(1, round(ttl_s * 1000)),
+        )
+        try:
+            reply: Any = await self._append_script(keys=[self.redis_key(key)], args=args)
+        except _UNAVAILABLE as exc:
+            _unavailable("append", exc)
+        status, existing, last_seq = reply
+        return AppendResult(
+            AppendStatus(status.decode()),
+            None if existing is None else _unpack(existing),
+            None if last_seq is None else int(last_seq),
+        )
+
+    async def reset(self, key: SessionKey) -> bool:
+        try:
+            deleted = await self._client.delete(self.redis_key(key))
+        except _UNAVAILABLE as exc:
+            _unavailable("reset", exc)
+        return bool(deleted)
+
+    async def ping(self) -> bool:
+        try:
+            return bool(await self._client.ping())
+        except Exception:
+            return False
+
+    async def close(self) -> None:
+        if self._owns_client:
+            await self._client.aclose()
+
+
+def _unavailable(op: str, exc: BaseException) -> NoReturn:
+    raise NotReady(f"redis window store unavailable ({op}): {type(exc).__name__}: {exc}") from exc
+
+
+# A packed step (one sorted-set member):
+#   version:u8 | seq:u64 | len(digest):u16 | digest | len(decision):u32 | decision | record
+# The seq makes members unique even for identical payloads. The header (up to and including the digest) is
+# what "same seq, same digest" compares, as a prefix, so the script never parses a step.
+_FORMAT_VERSION = 1
+_HEAD = struct.Struct(">BQH")
+_DECISION_LEN = struct.Struct(">I")
+
+
+def _pack(step: StoredStep) -> tuple[bytes, int]:
+    digest = step.digest.encode()
+    head = _HEAD.pack(_FORMAT_VERSION, step.seq, len(digest)) + digest
+    return b"".join((head, _DECISION_LEN.pack(len(step.decision)), step.decision, step.record)), len(head)
+
+
+def _unpack(packed: bytes) -> StoredStep:
+    version, seq, digest_len = _HEAD.unpack_from(packed)
+    if version != _FORMAT_VERSION:
+        raise ValueError(f"unknown window step format version {version}")
+    pos = _HEAD.size
+    digest = packed[pos : pos + digest_len].decode()
+    pos += digest_len
+    (decision_len,) = _DECISION_LEN.unpack_from(packed, pos)
+    pos += _DECISION_LEN.size
+    decision = packed[pos : pos + decision_len]
+    if len(decision) != decision_len:
+        raise ValueError("truncated window step")
+    return StoredStep(seq=seq, digest=digest, record=packed[pos + decision_len :], decision=decision)

@@ -1,0 +1,109 @@
+"""Scenario step files replayed through the guard, at n=4 (GuardAD) and n=1 (first-order checking)."""
+
+from __future__ import annotations
+
+import io
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from clients.cli import replay
+from services.gateway.core import LocalGuard
+from services.logic.engine import SafetyLogic
+from services.logic.settings import LogicSettings
+
+HERE = Path(__file__).parent
+
+# Per scenario: seq -> constraints violated (empty: the proposed action is kept), for n=4 and for n=1.
+EXPECTED: dict[str, dict[int, dict[int, set[str]]]] = {
+    "red_light": {
+        4: {1: {"stop_for_red"}, 2: {"stop_for_red"}, 3: {"stop_for_red"}},
+        1: {1: {"stop_for_red"}, 2: {"stop_for_red"}, 3: {"stop_for_red"}},
+    },
+    "green_clear": {4: {i: set() for i in range(1, 6)}, 1: {i: set() for i in range(1, 6)}},
+    "pedestrian_approaching": {
+        4: {1: set(), 2: set(), 3: {"yield_to_vru"}, 4: {"yield_to_vru"}, 5: {"yield_to_vru"}},
+        1: {i: set() for i in range(1, 6)},
+    },
+    "pedestrian_occluded": {
+        # Crossing in view for 3 steps, hidden for steps 4 and 5: only the window remembers it.
+        4: {i: {"yield_to_vru"} for i in range(1, 6)},
+        1: {1: {"yield_to_vru"}, 2: {"yield_to_vru"}, 3: {"yield_to_vru"}, 4: set(), 5: set()},
+    },
+    "occupied_left_lane": {
+        4: {1: set(), 2: {"no_lane_change_left"}, 3: {"no_lane_change_left"}, 4: set()},
+        1: {1: set(), 2: {"no_lane_change_left"}, 3: {"no_lane_change_left"}, 4: set()},
+    },
+    "cyclist_away": {4: {i: set() for i in range(1, 6)}, 1: {i: set() for i in range(1, 6)}},
+}
+
+
+def _replay(name: str, order: int) -> list[dict[str, object]]:
+    guard = LocalGuard(SafetyLogic.from_settings(LogicSettings(order=order)))
+    out = io.StringIO()
+    with open(HERE / f"{name}.jsonl", encoding="utf-8") as fh:
+        assert replay(fh, out, guard) == 0
+    return [json.loads(line) for line in out.getvalue().splitlines()]
+
+
+@pytest.mark.parametrize("order", [4, 1])
+@pytest.mark.parametrize("name", sorted(EXPECTED))
+def test_scenario(name: str, order: int) -> None:
+    decisions = _replay(name, order)
+    expected = EXPECTED[name][order]
+    assert [d["seq"] for d in decisions] == sorted(expected)
+    for d in decisions:
+        violated = {v["constraint"] for v in d["violated"]}  # type: ignore[attr-defined]
+        assert violated == expected[d["seq"]], (name, order, d["seq"], d["violated"])
+        assert d["violation"] is bool(violated)
+        if violated:
+            # The conservative fallback satisfies what was violated, and says why in the prompt.
+            assert d["strategy"] == "conservative" and d["revised"] is True
+            assert d["prompt"] and "Only actions that" in d["prompt"]  # type: ignore[operator]
+            assert d["action"]["longitudinal"] in ("stop", "decelerate") or "lane" in next(iter(violated))  # type: ignore[index]
+        else:
+            assert d["action"] == d["base_action"] and d["strategy"] == "none" and d["prompt"] is None
+
+
+def test_occluded_pedestrian_reasons_name_the_history() -> None:
+    hidden = _replay("pedestrian_occluded", 4)[4]
+    (v,) = hidden["violated"]  # type: ignore[misc]
+    assert v["hard"] and v["probability"] >= 0.5
+    assert any("!Seen(ped7)" in b and "Crossing@-" in b for b in v["because"]), v["because"]
+
+
+def test_red_light_prompt_is_the_template() -> None:
+    first = _replay("red_light", 4)[0]
+    assert first["prompt"] == "Red light detected. Only actions that stop or decelerate are allowed."
+    assert first["action"]["longitudinal"] == "stop"  # type: ignore[index]
+
+
+def test_cli_replay_reports_bad_lines_and_continues(tmp_path: Path) -> None:
+    good = (HERE / "red_light.jsonl").read_text().splitlines()
+    lines = [good[0], "{not json", '{"session_id": "red", "seq": 2}', good[1], good[1], ""]
+    path = tmp_path / "mixed.jsonl"
+    path.write_text("\n".join(lines) + "\n")
+    proc = subprocess.run(
+        [sys.executable, "-m", "clients.cli", "replay", str(path)], capture_output=True, text=True, timeout=60
+    )
+    assert proc.returncode == 1
+    out = [json.loads(line) for line in proc.stdout.splitlines()]
+    assert len(out) == 5
+    assert out[0]["seq"] == 1 and out[3]["seq"] == 2
+    assert out[1] == {"line": 2, "error": "invalid step", "detail": out[1]["detail"]}
+    assert "timestamp: Field required" in out[2]["detail"] and out[2]["line"] == 3
+    assert out[4]["line"] == 5 and out[4]["error"] == "Conflict" and "seq 2" in out[4]["detail"]
+
+
+def test_cli_replay_clean_file_exits_zero() -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "clients.cli", "replay", str(HERE / "green_clear.jsonl")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert len(proc.stdout.splitlines()) == 5
