@@ -9,7 +9,9 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 class ServerSettings(BaseSettings):
     """Network settings of a GuardAD server process. Environment prefix ``GUARDAD_``."""
 
-    model_config = SettingsConfigDict(env_prefix="GUARDAD_", extra="ignore", frozen=True, use_attribute_docstrings=True)
+    model_config = SettingsConfigDict(
+        env_prefix="GUARDAD_", extra="ignore", frozen=True, use_attribute_docstrings=True
+    )
 
     host: str = "127.0.0.1"
     """Interface the HTTP server binds to."""
