@@ -36,7 +36,7 @@ format: install
 	$(PY) -m ruff format .
 
 bench: install
-	$(PY) -m bench
+	PYTHONPATH=. $(PY) -m bench
 
 generate: install
 	@echo "no protobuf definitions yet"

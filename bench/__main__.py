@@ -7,7 +7,7 @@ import importlib
 import sys
 from pathlib import Path
 
-PARTS = ["logic", "perception"]
+PARTS = ["logic", "state", "perception"]
 
 
 def main() -> int:

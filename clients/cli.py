@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import asyncio
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -13,8 +14,8 @@ from pydantic import ValidationError
 
 from services.core.domain import Step
 from services.core.errors import GuardError
-from services.gateway.core import LocalGuard
-from services.logic.engine import SafetyLogic
+from services.gateway.core import GatewayCore
+from services.logic.core import LogicCore
 from services.logic.settings import LogicSettings
 
 
@@ -26,15 +27,19 @@ def _validation_message(exc: ValidationError) -> str:
     return "; ".join(parts)
 
 
-def replay(lines: TextIO, out: TextIO, guard: LocalGuard) -> int:
+def replay(lines: TextIO, out: TextIO, guard: GatewayCore) -> int:
     """Decide every step of a JSONL stream; one decision or error object per non-empty input line."""
+    return asyncio.run(_replay(lines, out, guard))
+
+
+async def _replay(lines: TextIO, out: TextIO, guard: GatewayCore) -> int:
     failures = 0
     for lineno, raw in enumerate(lines, start=1):
         if not raw.strip():
             continue
         try:
             step = Step.model_validate_json(raw)
-            result = guard.check(step).model_dump(mode="json")
+            result = (await guard.check(step)).model_dump(mode="json")
         except ValidationError as exc:
             result = {"line": lineno, "error": "invalid step", "detail": _validation_message(exc)}
         except GuardError as exc:
@@ -42,6 +47,7 @@ def replay(lines: TextIO, out: TextIO, guard: LocalGuard) -> int:
         if "error" in result:
             failures += 1
         out.write(orjson.dumps(result).decode() + "\n")
+    await guard.close()
     return 1 if failures else 0
 
 
@@ -56,7 +62,7 @@ def _serve(host: str | None, port: int | None) -> int:
         {**server.model_dump(), **{k: v for k, v in {"host": host, "port": port}.items() if v is not None}}
     )
     try:
-        guard = LocalGuard(SafetyLogic.from_settings(LogicSettings()))
+        guard = GatewayCore(LogicCore.from_settings(LogicSettings()))
     except (GuardError, ValidationError) as exc:
         print(f"guardad: {exc}", file=sys.stderr)
         return 2
@@ -80,11 +86,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command == "replay":
         try:
             settings = LogicSettings()
-            updates = {"rules_path": args.rules, "order": args.order}
+            # Replay is in process with in-memory session state, whatever the environment says.
+            updates = {"rules_path": args.rules, "order": args.order, "store": "memory"}
             settings = LogicSettings.model_validate(
                 {**settings.model_dump(), **{k: v for k, v in updates.items() if v is not None}}
             )
-            guard = LocalGuard(SafetyLogic.from_settings(settings))
+            guard = GatewayCore(LogicCore.from_settings(settings))
         except (GuardError, ValidationError) as exc:
             print(f"guardad: {exc}", file=sys.stderr)
             return 2

@@ -174,17 +174,19 @@ class SafetyLogic:
         order: int | None = None,
         tracks: Sequence[str] | None = None,
         velocities: Sequence[tuple[float, float] | None] | None = None,
+        approaching: Sequence[bool | None] | None = None,
     ) -> Assessment:
         """Evaluate one step. ``history`` holds earlier steps of the session, oldest first; ``order`` (n)
         defaults to the settings'; ``tracks`` gives stable ids (from a tracker) in entity order, and
-        ``velocities`` motion estimates for entities that carry none."""
+        ``velocities`` motion estimates for entities that carry none, ``approaching`` image-space cues
+        (box growth) for entities without a position."""
         n = self.settings.order if order is None else order
         if len(step.entities) > self.settings.max_entities:
             raise TooLarge(
                 f"{len(step.entities)} entities in one step; the limit is {self.settings.max_entities}"
             )
         past = list(history[-(n - 1) :]) if n > 1 else []
-        record, masks = self._ground(step, history[-1] if history else None, tracks, velocities)
+        record, masks = self._ground(step, history[-1] if history else None, tracks, velocities, approaching)
         fired, firings, counts = self.mln.current_z(record.env, masks)
         window = Window(
             envs=(record.env, *(r.env for r in reversed(past))),
@@ -259,6 +261,7 @@ class SafetyLogic:
         previous: StepRecord | None,
         tracks: Sequence[str] | None,
         velocities: Sequence[tuple[float, float] | None] | None,
+        approaching: Sequence[bool | None] | None,
     ) -> tuple[StepRecord, dict[str, int]]:
         subset = self.settings.predicate_subset
         env = features.environment_bits(step.environment, step.ego, self.thresholds)
@@ -273,7 +276,10 @@ class SafetyLogic:
                 velocity = velocities[i] if velocities is not None else None
                 if velocity is None and entity.velocity is None and entity.position is not None:
                     velocity = features.finite_difference_velocity(prev, track, entity.position, dt)
-                entities.append(features.observe(entity, track, step.ego, self.thresholds, velocity))
+                observed = features.observe(entity, track, step.ego, self.thresholds, velocity)
+                if approaching is not None and approaching[i] and entity.position is None:
+                    observed = features.with_cue(observed, "approaching")
+                entities.append(observed)
         masks = {o.track: self.mln.literal_mask(o) for o in entities}
         if len(masks) != len(entities):
             raise InvalidInput("entity ids must be unique within a step")

@@ -128,6 +128,20 @@ def observe(
     return Observed(track, _REGION_INDEX[region], _CLASS_INDEX[entity.cls], cues, box=entity.box)
 
 
+def with_cue(observed: Observed, cue: str) -> Observed:
+    """The same observation with one more cue (e.g. approaching from box growth in image space)."""
+    return Observed(
+        observed.track,
+        observed.region,
+        observed.cls,
+        observed.cues | _CUE[cue],
+        observed.x,
+        observed.y,
+        observed.ttc,
+        observed.box,
+    )
+
+
 def environment_bits(env: Environment, ego: EgoState, t: CueThresholds) -> int:
     """Bits of the environment and ego predicates that hold at this step."""
     bits = vocab.LIGHT_BITS[env.traffic_light]

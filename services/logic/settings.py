@@ -11,6 +11,7 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 DEFAULT_RULES = Path(__file__).parent / "rulesets" / "default.mln"
 
 PredicateSubset = Literal["all", "ego_static", "participants"]
+StoreKind = Literal["memory", "redis"]
 
 
 class LogicSettings(BaseSettings):
@@ -83,6 +84,30 @@ class LogicSettings(BaseSettings):
 
     session_ttl_s: float = Field(default=600.0, gt=0.0)
     """Idle time after which a session's window expires."""
+
+    store: StoreKind = "memory"
+    """Where session windows live: 'memory' (one process, the embedded default) or 'redis' (shared)."""
+
+    redis_url: str = "redis://127.0.0.1:6379/0"
+    """Redis server for the 'redis' store."""
+
+    redis_prefix: str = "guardad:"
+    """Key prefix; keys are <prefix>{tenant:session}:window (a Redis Cluster hash tag per session)."""
+
+    redis_timeout_s: float = Field(default=0.05, gt=0.0)
+    """Bound on each Redis call; past it the step is decided degraded (no history, conservative)."""
+
+    redis_max_connections: int = Field(default=256, ge=1)
+    """Connection pool size per process; a step waits at most redis_timeout_s for a free connection."""
+
+    memory_max_sessions: int = Field(default=100_000, ge=1)
+    """Most sessions the memory store keeps (the least recently used is evicted)."""
+
+    tracker_max_distance_m: float = Field(default=4.0, gt=0.0)
+    """Tracker gate: how far (m, after prediction) an entity may be from a track to continue it."""
+
+    tracker_max_missed_steps: int = Field(default=3, ge=0)
+    """Steps a vanished track stays recoverable (and counts as recently seen)."""
 
     @property
     def window_length(self) -> int:

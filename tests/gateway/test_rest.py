@@ -10,9 +10,9 @@ import pytest
 import uvicorn
 
 from services.core.settings import ServerSettings
-from services.gateway.core import LocalGuard
+from services.gateway.core import GatewayCore
 from services.gateway.rest import create_app
-from services.logic.engine import SafetyLogic
+from services.logic.core import LogicCore
 from services.logic.settings import LogicSettings
 
 RED = {
@@ -26,7 +26,8 @@ RED = {
 
 def _app(max_body: int = 8 * 1024 * 1024) -> object:
     return create_app(
-        ServerSettings(max_body_bytes=max_body), LocalGuard(SafetyLogic.from_settings(LogicSettings()))
+        ServerSettings(max_body_bytes=max_body),
+        GatewayCore(LogicCore.from_settings(LogicSettings(store="memory"))),
     )
 
 
@@ -53,9 +54,18 @@ async def test_errors_are_4xx_with_reasons(client: httpx.AsyncClient) -> None:
         "/v1/guard/check", content=b"{not json", headers={"content-type": "application/json"}
     )
     assert r.status_code == 400
-    assert (await client.post("/v1/guard/check", json=RED)).status_code == 200
-    r = await client.post("/v1/guard/check", json=RED)
+    first = await client.post("/v1/guard/check", json=RED)
+    assert first.status_code == 200
+    retry = await client.post("/v1/guard/check", json=RED)
+    assert retry.status_code == 200
+    without_latency = [{k: v for k, v in r.json().items() if k != "latency_ms"} for r in (first, retry)]
+    assert without_latency[0] == without_latency[1]  # an identical retry gets the same decision
+    r = await client.post("/v1/guard/check", json={**RED, "environment": {"traffic_light": "green"}})
     assert r.status_code == 409 and "seq 1" in r.json()["detail"]
+    r = await client.post("/v1/sessions/car-1:reset")
+    assert r.status_code == 200 and r.json() == {"reset": True}
+    r = await client.post("/v1/guard/check", json={**RED, "environment": {"traffic_light": "green"}})
+    assert r.status_code == 200 and not r.json()["violation"]
     r = await client.post(
         "/v1/guard/check", content=b"x" * 5000, headers={"content-type": "application/json"}
     )

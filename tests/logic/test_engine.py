@@ -11,10 +11,10 @@ from hypothesis import strategies as st
 from services.core import action_space
 from services.core.domain import LATERALS, LONGITUDINALS, Action, Step
 from services.core.errors import TooLarge
-from services.gateway.core import LocalGuard
 from services.logic.engine import SafetyLogic, StepRecord
 from services.logic.rules import parse_rules
 from services.logic.settings import LogicSettings
+from services.revision.fallback import conservative_decision
 
 RULES = """
 constraint yield_to_vru hard : Stop v Decelerate "VRU ahead."
@@ -39,6 +39,18 @@ def _step(seq: int, *, action: dict[str, object] | None = None, **fields: object
 
 
 PED = {"class": "pedestrian", "position": [12.0, 3.0], "velocity": [-5.0, -1.0]}
+
+
+class _Session:
+    """Decides successive steps of one session with the logic and the conservative fallback, no store."""
+
+    def __init__(self, logic: SafetyLogic) -> None:
+        self.logic, self.history = logic, []  # type: list[StepRecord]
+
+    def check(self, step: Step):  # type: ignore[no-untyped-def]
+        assessment = self.logic.assess(step, self.history)
+        self.history.append(assessment.record)
+        return conservative_decision(step, assessment, {})
 
 
 def _logic(order: int = 4, **kw: object) -> SafetyLogic:
@@ -79,7 +91,7 @@ def test_unparseable_action_is_a_violation_never_a_guess() -> None:
     logic = _logic()
     assessment = logic.assess(_step(1, action={"text": "banana"}, environment={"traffic_light": "red"}))
     assert assessment.violation
-    guard = LocalGuard(logic)
+    guard = _Session(logic)
     decision = guard.check(_step(1, action={"text": "banana"}))
     assert decision.base_action is None and decision.base_action_error
     assert decision.violation and decision.revised and decision.strategy == "conservative"
@@ -88,7 +100,7 @@ def test_unparseable_action_is_a_violation_never_a_guess() -> None:
 
 
 def test_safe_action_passes_unchanged() -> None:
-    guard = LocalGuard(_logic())
+    guard = _Session(_logic())
     decision = guard.check(
         _step(
             1,
@@ -189,7 +201,7 @@ DEFAULT_LOGIC = SafetyLogic.from_settings(LogicSettings())
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(_step_fields, min_size=1, max_size=6))
 def test_final_action_never_breaks_an_active_hard_constraint(steps: list[dict[str, object]]) -> None:
-    guard = LocalGuard(DEFAULT_LOGIC)
+    guard = _Session(DEFAULT_LOGIC)
     decls = {c.name: c for c in DEFAULT_LOGIC.rules.constraints}
     for seq, fields in enumerate(steps, start=1):
         decision = guard.check(_step(seq, **fields))

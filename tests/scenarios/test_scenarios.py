@@ -11,9 +11,11 @@ from pathlib import Path
 import pytest
 
 from clients.cli import replay
-from services.gateway.core import LocalGuard
+from services.gateway.core import GatewayCore
+from services.logic.core import LogicCore
 from services.logic.engine import SafetyLogic
 from services.logic.settings import LogicSettings
+from services.logic.store import MemoryWindowStore
 
 HERE = Path(__file__).parent
 
@@ -42,7 +44,7 @@ EXPECTED: dict[str, dict[int, dict[int, set[str]]]] = {
 
 
 def _replay(name: str, order: int) -> list[dict[str, object]]:
-    guard = LocalGuard(SafetyLogic.from_settings(LogicSettings(order=order)))
+    guard = GatewayCore(LogicCore(SafetyLogic.from_settings(LogicSettings(order=order)), MemoryWindowStore()))
     out = io.StringIO()
     with open(HERE / f"{name}.jsonl", encoding="utf-8") as fh:
         assert replay(fh, out, guard) == 0
@@ -83,7 +85,9 @@ def test_red_light_prompt_is_the_template() -> None:
 
 def test_cli_replay_reports_bad_lines_and_continues(tmp_path: Path) -> None:
     good = (HERE / "red_light.jsonl").read_text().splitlines()
-    lines = [good[0], "{not json", '{"session_id": "red", "seq": 2}', good[1], good[1], ""]
+    older = good[0].replace('"seq": 1', '"seq": 0')
+    changed = good[1].replace('"red"}', '"green"}')
+    lines = [good[0], "{not json", '{"session_id": "red", "seq": 2}', good[1], good[1], changed, older, ""]
     path = tmp_path / "mixed.jsonl"
     path.write_text("\n".join(lines) + "\n")
     proc = subprocess.run(
@@ -91,11 +95,14 @@ def test_cli_replay_reports_bad_lines_and_continues(tmp_path: Path) -> None:
     )
     assert proc.returncode == 1
     out = [json.loads(line) for line in proc.stdout.splitlines()]
-    assert len(out) == 5
+    assert len(out) == 7
     assert out[0]["seq"] == 1 and out[3]["seq"] == 2
     assert out[1] == {"line": 2, "error": "invalid step", "detail": out[1]["detail"]}
     assert "timestamp: Field required" in out[2]["detail"] and out[2]["line"] == 3
-    assert out[4]["line"] == 5 and out[4]["error"] == "Conflict" and "seq 2" in out[4]["detail"]
+    out[3].pop("latency_ms"), out[4].pop("latency_ms")
+    assert out[4] == out[3]  # an identical retry of seq 2 gets the same decision
+    assert out[5]["line"] == 6 and out[5]["error"] == "Conflict" and "different step" in out[5]["detail"]
+    assert out[6]["line"] == 7 and out[6]["error"] == "Conflict" and "older" in out[6]["detail"]
 
 
 def test_cli_replay_clean_file_exits_zero() -> None:

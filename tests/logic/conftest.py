@@ -1,5 +1,5 @@
 """Fixtures: a real Redis (see tests/redis_server.py) with a unique key prefix per test, and ``store``, which
-runs a test once per :class:`WindowStore` implementation."""
+runs a test once per :class:`WindowStore` implementation. Shared by the store and logic-core tests."""
 
 from __future__ import annotations
 

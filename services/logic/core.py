@@ -1,0 +1,212 @@
+"""The logic-state service core: a session's window in the store, tracking, the safety logic, idempotency.
+
+No transport code here: REST routes and the gRPC servicer convert their wire types and call this.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from dataclasses import dataclass
+
+from services.core.domain import Decision, Step
+from services.core.errors import Conflict, NotReady
+from services.logic.engine import Assessment, SafetyLogic, StepRecord
+from services.logic.metrics import LogicMetrics
+from services.logic.settings import LogicSettings
+from services.logic.store import (
+    AppendStatus,
+    MemoryWindowStore,
+    RedisWindowStore,
+    SessionKey,
+    StoredStep,
+    WindowStore,
+)
+from services.logic.tracking import Tracker, TrackerSettings
+from services.revision.fallback import conservative_decision
+
+_MAX_RACES = 16  # optimistic-concurrency retries before a step is refused as contended
+
+
+@dataclass(frozen=True, slots=True)
+class LogicResult:
+    """The outcome of one update: the decision, and how it was reached."""
+
+    decision: Decision
+    assessment: Assessment | None  # None when the decision was replayed from the store
+    replayed: bool  # an identical retry: the stored decision is returned again
+    degraded: bool  # the store was unreachable: decided without history, conservatively
+
+
+@dataclass(frozen=True, slots=True)
+class WindowEntry:
+    """One stored step of a session's window, as the API shows it."""
+
+    seq: int
+    timestamp: float
+    z: tuple[str, ...]
+    active: tuple[str, ...]
+    tracks: tuple[str, ...]
+    decision: Decision
+
+
+def step_digest(step: Step) -> str:
+    """Content hash of a step as sent (canonical JSON), so retries can be recognised."""
+    return hashlib.blake2b(step.model_dump_json().encode(), digest_size=16).hexdigest()
+
+
+def make_store(settings: LogicSettings) -> WindowStore:
+    if settings.store == "redis":
+        return RedisWindowStore.from_url(
+            settings.redis_url,
+            prefix=settings.redis_prefix,
+            timeout_s=settings.redis_timeout_s,
+            max_connections=settings.redis_max_connections,
+        )
+    return MemoryWindowStore(max_sessions=settings.memory_max_sessions)
+
+
+class LogicCore:
+    """update / reset / window / ready, over any :class:`WindowStore`."""
+
+    def __init__(
+        self,
+        logic: SafetyLogic,
+        store: WindowStore,
+        *,
+        tracker: Tracker | None = None,
+        metrics: LogicMetrics | None = None,
+    ) -> None:
+        self.logic = logic
+        self.settings = logic.settings
+        self.store = store
+        self.tracker = tracker or Tracker(
+            TrackerSettings(
+                max_distance_m=self.settings.tracker_max_distance_m,
+                max_missed_steps=self.settings.tracker_max_missed_steps,
+            )
+        )
+        self.metrics = metrics or LogicMetrics()
+
+    @classmethod
+    def from_settings(cls, settings: LogicSettings, *, metrics: LogicMetrics | None = None) -> LogicCore:
+        return cls(SafetyLogic.from_settings(settings), make_store(settings), metrics=metrics)
+
+    async def update(self, tenant: str, step: Step, *, order: int | None = None) -> LogicResult:
+        """Decide one step against its session's window and append it atomically."""
+        key = SessionKey(tenant, step.session_id)
+        digest = step_digest(step)
+        for _ in range(_MAX_RACES):
+            try:
+                stored = await self.store.read(key)
+            except NotReady:
+                return self._degraded(step, order)
+            for entry in stored:
+                if entry.seq == step.seq:
+                    return self._replay(entry, digest, step)
+            if stored and step.seq < stored[-1].seq:
+                self.metrics.rejected.labels("stale").inc()
+                raise Conflict(
+                    f"session {step.session_id!r}: seq {step.seq} is older than the last step's seq {stored[-1].seq}"
+                )
+            history = [StepRecord.from_bytes(entry.record) for entry in stored]
+            assessment, decision = self._decide(step, history, order)
+            candidate = StoredStep(
+                step.seq, digest, assessment.record.to_bytes(), decision.model_dump_json().encode()
+            )
+            try:
+                result = await self.store.append(
+                    key,
+                    candidate,
+                    expected_last_seq=stored[-1].seq if stored else None,
+                    max_len=self.settings.window_length,
+                    ttl_s=self.settings.session_ttl_s,
+                )
+            except NotReady:
+                return self._degraded(step, order)
+            if result.status is AppendStatus.APPENDED:
+                self.metrics.decisions.labels("violation" if decision.violation else "ok").inc()
+                return LogicResult(decision, assessment, replayed=False, degraded=False)
+            if result.status is AppendStatus.DUPLICATE and result.existing is not None:
+                return self._replay(result.existing, digest, step)
+            if result.status is AppendStatus.SEQ_CONFLICT:
+                self.metrics.rejected.labels("seq_conflict").inc()
+                raise Conflict(
+                    f"session {step.session_id!r}: seq {step.seq} was already used for a different step"
+                )
+            if result.status is AppendStatus.STALE:
+                self.metrics.rejected.labels("stale").inc()
+                raise Conflict(
+                    f"session {step.session_id!r}: seq {step.seq} is not after the last step's seq {result.last_seq}"
+                )
+            self.metrics.races.inc()  # RACED: another writer appended first; decide again on the new window
+        self.metrics.rejected.labels("contended").inc()
+        raise Conflict(f"session {step.session_id!r}: too many concurrent writers; retry the step")
+
+    async def reset(self, tenant: str, session_id: str) -> bool:
+        """Forget a session's window; True if there was one."""
+        return await self.store.reset(SessionKey(tenant, session_id))
+
+    async def window(self, tenant: str, session_id: str) -> list[WindowEntry]:
+        """The stored steps of a session, oldest first."""
+        out = []
+        for entry in await self.store.read(SessionKey(tenant, session_id)):
+            record = StepRecord.from_bytes(entry.record)
+            out.append(
+                WindowEntry(
+                    seq=entry.seq,
+                    timestamp=record.timestamp,
+                    z=record.z,
+                    active=record.active,
+                    tracks=tuple(o.track for o in record.entities),
+                    decision=Decision.model_validate_json(entry.decision),
+                )
+            )
+        return out
+
+    async def ready(self) -> bool:
+        return await self.store.ping()
+
+    async def close(self) -> None:
+        await self.store.close()
+
+    # --- internals -----------------------------------------------------------------------------------------
+    def _decide(
+        self, step: Step, history: list[StepRecord], order: int | None
+    ) -> tuple[Assessment, Decision]:
+        started = time.perf_counter()
+        association = self.tracker.associate(
+            step.entities,
+            step.timestamp,
+            [(r.timestamp, r.entities) for r in history],
+            new_id=lambda i: f"t{step.seq}.{i}",
+            ego_speed=step.ego.speed,
+        )
+        assessment = self.logic.assess(
+            step,
+            history,
+            order=order,
+            tracks=association.tracks,
+            velocities=association.velocities,
+            approaching=association.approaching_from_scale,
+        )
+        elapsed = time.perf_counter() - started
+        self.metrics.logic_seconds.observe(elapsed)
+        return assessment, conservative_decision(step, assessment, {"logic": round(elapsed * 1000.0, 3)})
+
+    def _replay(self, entry: StoredStep, digest: str, step: Step) -> LogicResult:
+        if entry.digest != digest:
+            self.metrics.rejected.labels("seq_conflict").inc()
+            raise Conflict(
+                f"session {step.session_id!r}: seq {step.seq} was already used for a different step"
+            )
+        self.metrics.replays.inc()
+        return LogicResult(Decision.model_validate_json(entry.decision), None, replayed=True, degraded=False)
+
+    def _degraded(self, step: Step, order: int | None) -> LogicResult:
+        """The store is unreachable: decide without history (n=1) under the conservative policy."""
+        self.metrics.degraded.inc()
+        assessment, decision = self._decide(step, [], 1)
+        return LogicResult(
+            decision.model_copy(update={"degraded": True}), assessment, replayed=False, degraded=True
+        )

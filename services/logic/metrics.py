@@ -1,0 +1,41 @@
+"""Prometheus metrics of the logic-state service."""
+
+from __future__ import annotations
+
+from prometheus_client import CollectorRegistry, Counter, Histogram
+
+
+class LogicMetrics:
+    """Counters and histograms, registered on the given registry (a private one by default, for tests)."""
+
+    def __init__(self, registry: CollectorRegistry | None = None) -> None:
+        reg = registry if registry is not None else CollectorRegistry()
+        self.registry = reg
+        self.decisions = Counter(
+            "guardad_logic_decisions", "Steps decided by the logic, by outcome.", ["outcome"], registry=reg
+        )
+        self.degraded = Counter(
+            "guardad_logic_degraded",
+            "Steps decided without history because the store was unreachable.",
+            registry=reg,
+        )
+        self.replays = Counter(
+            "guardad_logic_replays", "Identical retries answered from the store.", registry=reg
+        )
+        self.races = Counter(
+            "guardad_logic_races",
+            "Optimistic-concurrency retries (another writer appended first).",
+            registry=reg,
+        )
+        self.rejected = Counter(
+            "guardad_logic_rejected",
+            "Steps refused, by reason (stale, seq_conflict, contended).",
+            ["reason"],
+            registry=reg,
+        )
+        self.logic_seconds = Histogram(
+            "guardad_logic_seconds",
+            "Time to track, ground and infer one step.",
+            buckets=(0.0001, 0.0002, 0.0005, 0.001, 0.002, 0.005, 0.01, 0.05),
+            registry=reg,
+        )

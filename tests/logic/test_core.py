@@ -1,0 +1,124 @@
+"""The logic-state core over real stores: windows, idempotency, stale steps, concurrency, degraded answers."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import pytest
+
+from services.core.domain import Step
+from services.core.errors import Conflict
+from services.logic.core import LogicCore
+from services.logic.engine import SafetyLogic
+from services.logic.settings import LogicSettings
+from services.logic.store import RedisWindowStore, WindowStore
+from tests.redis_server import RedisServer
+
+LOGIC = SafetyLogic.from_settings(LogicSettings())
+
+
+def _step(seq: int, session: str = "s1", **fields: object) -> Step:
+    return Step.model_validate(
+        {
+            "session_id": session,
+            "seq": seq,
+            "timestamp": seq * 0.5,
+            "action": {"lateral": "straight", "longitudinal": "accelerate"},
+            **fields,
+        }
+    )
+
+
+def _crossing(seq: int, visible: bool) -> Step:
+    """A pedestrian crossing from the left for three steps, then hidden; no ids given (the tracker links)."""
+    ents = (
+        [{"class": "pedestrian", "position": [15.0 - 2.0 * seq, round(4.6 - 0.7 * seq, 2)]}]
+        if visible
+        else []
+    )
+    return _step(seq, "occl", entities=ents, ego={"speed": 4.0})
+
+
+async def test_window_tracking_and_history_through_the_store(store: WindowStore) -> None:
+    core = LogicCore(LOGIC, store)
+    decisions = [(await core.update("t", _crossing(seq, visible=seq <= 3))).decision for seq in range(1, 6)]
+    # Crossing is seen from motion the tracker derives (the steps carry neither ids nor velocities) ...
+    assert [d.violation for d in decisions] == [False, True, True, True, True]
+    # ... and remembered for the two hidden steps through the stored window.
+    assert any("!Seen" in b for b in decisions[4].violated[0].because)
+    window = await core.window("t", "occl")
+    assert [w.seq for w in window] == [2, 3, 4, 5]  # max(n=4, k=2) steps kept
+    assert window[0].tracks == window[1].tracks  # one stable track id across steps
+    assert window[1].decision == decisions[2]
+
+
+async def test_identical_retry_is_idempotent_and_reused_seq_is_refused(store: WindowStore) -> None:
+    core = LogicCore(LOGIC, store)
+    first = await core.update("t", _step(1, environment={"traffic_light": "red"}))
+    again = await core.update("t", _step(1, environment={"traffic_light": "red"}))
+    assert again.replayed and again.decision == first.decision
+    with pytest.raises(Conflict, match="different step"):
+        await core.update("t", _step(1, environment={"traffic_light": "green"}))
+    await core.update("t", _step(2))
+    with pytest.raises(Conflict, match="older"):
+        await core.update("t", _step(0))
+    assert core.metrics.replays._value.get() == 1  # type: ignore[attr-defined]
+
+
+async def test_tenants_are_isolated_and_reset_forgets(store: WindowStore) -> None:
+    core = LogicCore(LOGIC, store)
+    await core.update("a", _step(5, environment={"traffic_light": "red"}))
+    fresh = await core.update("b", _step(1))  # same session id, other tenant: its own window
+    assert not fresh.decision.violation and [w.seq for w in await core.window("b", "s1")] == [1]
+    assert await core.reset("a", "s1")
+    assert await core.window("a", "s1") == []
+    assert (await core.update("a", _step(1))).decision.seq == 1
+
+
+async def test_fifty_concurrent_writers_on_one_session(store: WindowStore) -> None:
+    core = LogicCore(LOGIC, store)
+
+    async def write(seq: int) -> int | None:
+        try:
+            await core.update("t", _step(seq, session="busy"))
+            return seq
+        except Conflict:
+            return None
+
+    results = await asyncio.gather(*(write(seq) for seq in range(1, 51)))
+    accepted = sorted(s for s in results if s is not None)
+    assert accepted and accepted[-1] == max(accepted)
+    window = [w.seq for w in await core.window("t", "busy")]
+    assert window == accepted[-len(window) :] and window == sorted(set(window))
+
+
+async def test_many_sessions_concurrently(store: WindowStore) -> None:
+    core = LogicCore(LOGIC, store)
+    await asyncio.gather(*(core.update("t", _step(seq, session=f"v{i}")) for i in range(40) for seq in (1,)))
+    await asyncio.gather(*(core.update("t", _step(2, session=f"v{i}")) for i in range(40)))
+    for i in (0, 17, 39):
+        assert [w.seq for w in await core.window("t", f"v{i}")] == [1, 2]
+
+
+async def test_redis_killed_mid_stream_degrades_then_recovers(private_redis: RedisServer) -> None:
+    store = RedisWindowStore.from_url(private_redis.url, prefix="guardad-core-test:", timeout_s=0.2)
+    core = LogicCore(LOGIC, store)
+    try:
+        red = {"environment": {"traffic_light": "red"}}
+        assert not (await core.update("t", _step(1, **red))).degraded
+        assert await core.ready()
+        private_redis.kill()
+        started = time.monotonic()
+        outage = await core.update("t", _step(2))
+        assert time.monotonic() - started < 2.0
+        # No history: the red light of step 1 is not remembered, but the answer is still given and marked.
+        assert outage.degraded and outage.decision.degraded and not await core.ready()
+        assert core.metrics.degraded._value.get() == 1  # type: ignore[attr-defined]
+        assert (await core.update("t", _step(3, **red))).decision.action.longitudinal == "stop"
+        private_redis.start()
+        back = await core.update("t", _step(4))
+        assert not back.degraded and await core.ready()
+        assert [w.seq for w in await core.window("t", "s1")] == [4]  # a fresh server: the session resumes
+    finally:
+        await core.close()
