@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from fastapi import FastAPI
+from fastapi import FastAPI, Response
+from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
 from services.core.domain import Decision, Step
 from services.core.errors import NotReady
@@ -24,6 +25,10 @@ def create_app(settings: ServerSettings, core: GatewayCore) -> FastAPI:
         if not await core.ready():
             raise NotReady("the session store is unreachable")
         return {"status": "ready"}
+
+    @app.get("/metrics")
+    async def metrics() -> Response:
+        return Response(generate_latest(core.logic.metrics.registry), media_type=CONTENT_TYPE_LATEST)
 
     @app.post("/v1/guard/check", response_model=Decision)
     async def check(step: Step) -> Decision:

@@ -72,6 +72,13 @@ async def test_errors_are_4xx_with_reasons(client: httpx.AsyncClient) -> None:
     assert r.status_code == 413
 
 
+async def test_metrics_count_decisions(client: httpx.AsyncClient) -> None:
+    assert (await client.post("/v1/guard/check", json=RED)).status_code == 200
+    text = (await client.get("/metrics")).text
+    assert 'guardad_logic_decisions_total{outcome="violation"} 1.0' in text
+    assert "guardad_logic_degraded_total 0.0" in text
+
+
 async def test_health(client: httpx.AsyncClient) -> None:
     assert (await client.get("/health/live")).json() == {"status": "live"}
     assert (await client.get("/health/ready")).status_code == 200
