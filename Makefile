@@ -39,7 +39,7 @@ bench: install
 	PYTHONPATH=. $(PY) -m bench
 
 generate: install
-	@echo "no protobuf definitions yet"
+	PYTHON=$(PY) bash scripts/generate_protos.sh
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

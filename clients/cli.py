@@ -70,6 +70,43 @@ def _serve(host: str | None, port: int | None) -> int:
     return 0
 
 
+def _serve_logic(host: str | None, port: int | None) -> int:
+    """The logic-state service alone: REST on GUARDAD_PORT and gRPC on GUARDAD_GRPC_PORT, one core."""
+    import uvicorn
+
+    from services.core.settings import ServerSettings
+    from services.logic.grpc_service import create_grpc_server
+    from services.logic.rest import create_app as create_logic_app
+
+    server = ServerSettings()
+    server = ServerSettings.model_validate(
+        {**server.model_dump(), **{k: v for k, v in {"host": host, "port": port}.items() if v is not None}}
+    )
+    try:
+        core = LogicCore.from_settings(LogicSettings())
+    except (GuardError, ValidationError) as exc:
+        print(f"guardad: {exc}", file=sys.stderr)
+        return 2
+
+    async def run() -> None:
+        grpc_server, grpc_port = create_grpc_server(core, f"{server.host}:{server.grpc_port}")
+        await grpc_server.start()
+        print(f"guardad logic: gRPC on {server.host}:{grpc_port}", file=sys.stderr, flush=True)
+        rest = uvicorn.Server(
+            uvicorn.Config(
+                create_logic_app(server, core), host=server.host, port=server.port, log_level="info"
+            )
+        )
+        try:
+            await rest.serve()
+        finally:
+            await grpc_server.stop(1.0)
+            await core.close()
+
+    asyncio.run(run())
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="guardad", description="GuardAD safety guard for driving MLLMs.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -77,11 +114,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     rp.add_argument("file", help="JSONL file of steps, '-' for standard input")
     rp.add_argument("--rules", type=Path, help="rule file (default: the shipped rule set)")
     rp.add_argument("-n", "--order", type=int, help="order n of the Markov logic (default 4)")
-    sv = sub.add_parser("serve", help="run the guard server (embedded: all services in one process)")
+    sv = sub.add_parser("serve", help="run a server: the embedded guard (default) or the logic-state service")
+    sv.add_argument("service", nargs="?", default="gateway", choices=["gateway", "logic"])
     sv.add_argument("--host", help="interface to bind (default GUARDAD_HOST or 127.0.0.1)")
     sv.add_argument("--port", type=int, help="port (default GUARDAD_PORT or 8080)")
     args = parser.parse_args(argv)
     if args.command == "serve":
+        if args.service == "logic":
+            return _serve_logic(args.host, args.port)
         return _serve(args.host, args.port)
     if args.command == "replay":
         try:

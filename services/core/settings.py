@@ -19,5 +19,8 @@ class ServerSettings(BaseSettings):
     port: int = Field(default=8080, ge=0, le=65535)
     """HTTP port (0 picks a free one)."""
 
+    grpc_port: int = Field(default=50051, ge=0, le=65535)
+    """gRPC port of the service (0 picks a free one)."""
+
     max_body_bytes: int = Field(default=8 * 1024 * 1024, ge=1024)
     """Largest request body accepted, in bytes (larger ones get 413 before they are parsed)."""

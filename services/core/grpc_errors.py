@@ -1,0 +1,116 @@
+"""gRPC plumbing shared by the services: the error interceptor and a server with health and reflection.
+
+:class:`ErrorInterceptor` is the gRPC twin of :func:`services.core.rest.install_error_handlers`: a
+:class:`GuardError` becomes the status code its class names (``grpc_code``) with its message as details;
+anything else is a bug, logged with its traceback and answered ``INTERNAL`` with a generic message.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Awaitable, Callable, Sequence
+from typing import TYPE_CHECKING, Any, TypeAlias
+
+import grpc
+import grpc.aio
+from grpc_health.v1 import health_pb2, health_pb2_grpc
+from grpc_health.v1._async import HealthServicer
+from grpc_reflection.v1alpha import reflection
+
+from services.core.errors import GuardError
+
+log = logging.getLogger(__name__)
+
+#: ``GuardError.grpc_code`` name -> status code; names that are not gRPC codes map to INTERNAL.
+STATUS_CODES: dict[str, grpc.StatusCode] = {code.name: code for code in grpc.StatusCode}
+
+INTERNAL_DETAILS = "internal error"
+
+if TYPE_CHECKING:  # the grpc classes are generic only in their stubs
+    Handler: TypeAlias = grpc.RpcMethodHandler[Any, Any]
+    Context: TypeAlias = grpc.aio.ServicerContext[Any, Any]
+
+
+def status_code(exc: GuardError) -> grpc.StatusCode:
+    return STATUS_CODES.get(exc.grpc_code, grpc.StatusCode.INTERNAL)
+
+
+class ErrorInterceptor(grpc.aio.ServerInterceptor):
+    """Maps exceptions raised by unary-response handlers to gRPC statuses (see the module docstring)."""
+
+    async def intercept_service(
+        self,
+        continuation: Callable[[grpc.HandlerCallDetails], Awaitable[Handler | None]],
+        handler_call_details: grpc.HandlerCallDetails,
+    ) -> Handler | None:
+        handler = await continuation(handler_call_details)
+        if handler is None:
+            return handler
+        method = handler_call_details.method
+        # Streaming-response handlers (health Watch, reflection) are passed through unchanged.
+        if handler.unary_unary is not None:
+            return handler._replace(unary_unary=_guarded(handler.unary_unary, method))  # type: ignore[attr-defined,no-any-return]  # a namedtuple
+        if handler.stream_unary is not None:
+            return handler._replace(stream_unary=_guarded(handler.stream_unary, method))  # type: ignore[attr-defined,no-any-return]  # a namedtuple
+        return handler
+
+
+def _guarded(behavior: Callable[..., Any], method: str) -> Callable[[Any, Context], Awaitable[Any]]:
+    async def guarded(request: Any, context: Context) -> Any:
+        try:
+            return await behavior(request, context)
+        except grpc.aio.AbortError:
+            raise  # the handler aborted with a status of its own
+        except GuardError as exc:
+            await context.abort(status_code(exc), exc.message)
+        except Exception:
+            log.exception("unhandled error in %s", method)
+            await context.abort(grpc.StatusCode.INTERNAL, INTERNAL_DETAILS)
+
+    return guarded
+
+
+class ReadinessHealth(HealthServicer):
+    """The standard health service, answering SERVING / NOT_SERVING from ``ready()`` at each Check.
+
+    The overall status (service ``""``) and each named service share the one readiness signal. Watchers are
+    notified when a Check observes a change.
+    """
+
+    def __init__(self, ready: Callable[[], Awaitable[bool]], services: Sequence[str]) -> None:
+        super().__init__()
+        self._ready = ready
+        self._services = ("", *services)
+
+    async def Check(
+        self, request: health_pb2.HealthCheckRequest, context: Context
+    ) -> health_pb2.HealthCheckResponse:
+        try:
+            ok = await self._ready()
+        except Exception:
+            log.exception("readiness check failed")
+            ok = False
+        status = health_pb2.HealthCheckResponse.SERVING if ok else health_pb2.HealthCheckResponse.NOT_SERVING
+        for name in self._services:
+            await self.set(name, status)
+        return await super().Check(request, context)
+
+
+def build_grpc_server(
+    address: str,
+    register: Callable[[grpc.aio.Server], None],
+    services: Sequence[str],
+    ready: Callable[[], Awaitable[bool]],
+) -> tuple[grpc.aio.Server, int]:
+    """A grpc.aio server (not started) with the error interceptor, health and reflection, bound to
+    ``address``; returns it with the bound port (useful with port 0). ``register`` adds the servicers,
+    ``services`` are their full names (for health and reflection)."""
+    server = grpc.aio.server(interceptors=[ErrorInterceptor()])
+    register(server)
+    health_pb2_grpc.add_HealthServicer_to_server(ReadinessHealth(ready, services), server)
+    reflection.enable_server_reflection(
+        (*services, health_pb2.DESCRIPTOR.services_by_name["Health"].full_name, reflection.SERVICE_NAME),
+        server,
+    )
+    port = server.add_insecure_port(address)
+    return server, port

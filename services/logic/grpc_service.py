@@ -1,0 +1,69 @@
+"""The logic-state service's gRPC transport: converts ``guardad.v1`` messages, calls the core, converts back.
+
+Errors are not handled here: the core raises the :mod:`services.core.errors` taxonomy and the shared
+:class:`~services.core.grpc_errors.ErrorInterceptor` maps it to status codes.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import grpc.aio
+
+from services.core.errors import InvalidInput
+from services.core.grpc_errors import build_grpc_server
+from services.logic.convert import (
+    decision_to_proto,
+    order_from_proto,
+    step_from_proto,
+    window_entry_to_proto,
+)
+from services.logic.core import LogicCore
+from services.proto_gen.guardad.v1 import logic_pb2, logic_pb2_grpc
+
+SERVICE_NAME = logic_pb2.DESCRIPTOR.services_by_name["Logic"].full_name
+
+if TYPE_CHECKING:
+    from services.core.grpc_errors import Context
+
+
+def _required(value: str, field: str) -> str:
+    if not value:
+        raise InvalidInput(f"{field} is required")
+    return value
+
+
+class LogicServicer(logic_pb2_grpc.LogicServicer):
+    def __init__(self, core: LogicCore) -> None:
+        self.core = core
+
+    async def Update(self, request: logic_pb2.UpdateRequest, context: Context) -> logic_pb2.UpdateResponse:
+        tenant = _required(request.tenant, "tenant")
+        if not request.HasField("step"):
+            raise InvalidInput("step is required")
+        result = await self.core.update(
+            tenant, step_from_proto(request.step), order=order_from_proto(request)
+        )
+        return logic_pb2.UpdateResponse(
+            decision=decision_to_proto(result.decision), replayed=result.replayed, degraded=result.degraded
+        )
+
+    async def Reset(self, request: logic_pb2.ResetRequest, context: Context) -> logic_pb2.ResetResponse:
+        tenant, session = _required(request.tenant, "tenant"), _required(request.session_id, "session_id")
+        return logic_pb2.ResetResponse(reset=await self.core.reset(tenant, session))
+
+    async def GetWindow(
+        self, request: logic_pb2.GetWindowRequest, context: Context
+    ) -> logic_pb2.GetWindowResponse:
+        tenant, session = _required(request.tenant, "tenant"), _required(request.session_id, "session_id")
+        entries = await self.core.window(tenant, session)
+        return logic_pb2.GetWindowResponse(entries=[window_entry_to_proto(e) for e in entries])
+
+
+def create_grpc_server(core: LogicCore, address: str) -> tuple[grpc.aio.Server, int]:
+    """The Logic gRPC server (with health and reflection) bound to ``address``, not started, and its port."""
+
+    def register(server: grpc.aio.Server) -> None:
+        logic_pb2_grpc.add_LogicServicer_to_server(LogicServicer(core), server)
+
+    return build_grpc_server(address, register, [SERVICE_NAME], core.ready)

@@ -1,0 +1,97 @@
+"""The logic-state service's REST transport: the JSON twin of the ``guardad.v1.Logic`` gRPC service."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import FastAPI, Path, Query
+from pydantic import BaseModel
+
+from services.core.domain import Decision, Step
+from services.core.errors import InvalidInput, NotReady
+from services.core.rest import BodySizeLimit, install_error_handlers
+from services.core.settings import ServerSettings
+from services.logic.convert import MAX_ORDER
+from services.logic.core import LogicCore
+
+Tenant = Annotated[str, Path(min_length=1, max_length=256)]
+SessionId = Annotated[str, Path(min_length=1, max_length=256)]
+
+
+class UpdateResponse(BaseModel):
+    decision: Decision
+    replayed: bool
+    """An identical retry: the stored decision was returned again."""
+    degraded: bool
+    """The store was unreachable: decided without history, conservatively."""
+
+
+class ResetResponse(BaseModel):
+    reset: bool
+    """True if the session had a window."""
+
+
+class WindowEntryOut(BaseModel):
+    seq: int
+    timestamp: float
+    z: tuple[str, ...]
+    active: tuple[str, ...]
+    tracks: tuple[str, ...]
+    decision: Decision
+
+
+class WindowResponse(BaseModel):
+    entries: list[WindowEntryOut]
+
+
+def create_app(settings: ServerSettings, core: LogicCore) -> FastAPI:
+    app = FastAPI(title="GuardAD logic", version="0.1.0", description="Per-session safety logic.")
+    install_error_handlers(app)
+
+    @app.get("/health/live")
+    async def live() -> dict[str, str]:
+        return {"status": "live"}
+
+    @app.get("/health/ready")
+    async def ready() -> dict[str, str]:
+        if not await core.ready():
+            raise NotReady("the session store is unreachable")
+        return {"status": "ready"}
+
+    @app.post("/v1/logic/{tenant}/sessions/{session_id}/steps")
+    async def update(
+        tenant: Tenant,
+        session_id: SessionId,
+        step: Step,
+        order: Annotated[int | None, Query(ge=1, le=MAX_ORDER, description="n for this step.")] = None,
+    ) -> UpdateResponse:
+        if step.session_id != session_id:
+            raise InvalidInput(
+                f"session_id in the body ({step.session_id!r}) does not match the path ({session_id!r})"
+            )
+        result = await core.update(tenant, step, order=order)
+        return UpdateResponse(decision=result.decision, replayed=result.replayed, degraded=result.degraded)
+
+    @app.post("/v1/logic/{tenant}/sessions/{session_id}:reset")
+    async def reset(tenant: Tenant, session_id: SessionId) -> ResetResponse:
+        return ResetResponse(reset=await core.reset(tenant, session_id))
+
+    @app.get("/v1/logic/{tenant}/sessions/{session_id}/window")
+    async def window(tenant: Tenant, session_id: SessionId) -> WindowResponse:
+        entries = await core.window(tenant, session_id)
+        return WindowResponse(
+            entries=[
+                WindowEntryOut(
+                    seq=e.seq,
+                    timestamp=e.timestamp,
+                    z=e.z,
+                    active=e.active,
+                    tracks=e.tracks,
+                    decision=e.decision,
+                )
+                for e in entries
+            ]
+        )
+
+    app.add_middleware(BodySizeLimit, limit=settings.max_body_bytes)
+    return app
