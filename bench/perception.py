@@ -19,7 +19,6 @@ import asyncio
 import io
 import json
 import os
-import platform
 import statistics
 import sys
 import time
@@ -31,6 +30,7 @@ import onnxruntime as ort  # type: ignore[import-untyped]
 import PIL
 from PIL import Image
 
+from bench import common
 from services.perception import PerceptionCore, PerceptionSettings
 from services.perception.centernet import CenterNetDetector
 from services.perception.models import ensure_centernet
@@ -79,22 +79,12 @@ def _stats(samples: list[float]) -> dict[str, float]:
 
 
 def machine() -> dict[str, Any]:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    """The shared machine description plus the versions this benchmark depends on."""
     return {
-        "cpu": cpu,
-        "cores": os.cpu_count(),
-        "python": platform.python_version(),
+        **common.machine(),
         "onnxruntime": ort.__version__,
         "numpy": np.__version__,
         "pillow": PIL.__version__,
-        "platform": platform.platform(),
     }
 
 
