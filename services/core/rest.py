@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from collections.abc import Awaitable, Callable
+
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from services.core.errors import GuardError
+from services.core.errors import GuardError, NotReady
 
 
 def _validation_detail(exc: RequestValidationError) -> list[dict[str, object]]:
@@ -33,6 +35,20 @@ def install_error_handlers(app: FastAPI) -> None:
 
     app.add_exception_handler(GuardError, guard_error)
     app.add_exception_handler(RequestValidationError, invalid_request)
+
+
+def add_health_routes(app: FastAPI, ready: Callable[[], Awaitable[bool]], not_ready: str) -> None:
+    """``/health/live`` (the process answers) and ``/health/ready`` (503 with ``not_ready`` until ready)."""
+
+    @app.get("/health/live")
+    async def live() -> dict[str, str]:
+        return {"status": "live"}
+
+    @app.get("/health/ready")
+    async def health_ready() -> dict[str, str]:
+        if not await ready():
+            raise NotReady(not_ready)
+        return {"status": "ready"}
 
 
 class BodySizeLimit:

@@ -6,8 +6,7 @@ from fastapi import FastAPI, Response
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
 from services.core.domain import Decision, Step
-from services.core.errors import NotReady
-from services.core.rest import BodySizeLimit, install_error_handlers
+from services.core.rest import BodySizeLimit, add_health_routes, install_error_handlers
 from services.core.settings import ServerSettings
 from services.gateway.core import GatewayCore
 
@@ -16,15 +15,7 @@ def create_app(settings: ServerSettings, core: GatewayCore) -> FastAPI:
     app = FastAPI(title="GuardAD", version="0.1.0", description="Safety guard for driving MLLMs.")
     install_error_handlers(app)
 
-    @app.get("/health/live")
-    async def live() -> dict[str, str]:
-        return {"status": "live"}
-
-    @app.get("/health/ready")
-    async def ready() -> dict[str, str]:
-        if not await core.ready():
-            raise NotReady("the session store is unreachable")
-        return {"status": "ready"}
+    add_health_routes(app, core.ready, "the session store is unreachable")
 
     @app.get("/metrics")
     async def metrics() -> Response:

@@ -8,8 +8,8 @@ from fastapi import FastAPI, Path, Query
 from pydantic import BaseModel
 
 from services.core.domain import Decision, Step
-from services.core.errors import InvalidInput, NotReady
-from services.core.rest import BodySizeLimit, install_error_handlers
+from services.core.errors import InvalidInput
+from services.core.rest import BodySizeLimit, add_health_routes, install_error_handlers
 from services.core.settings import ServerSettings
 from services.logic.convert import MAX_ORDER
 from services.logic.core import LogicCore
@@ -48,15 +48,7 @@ def create_app(settings: ServerSettings, core: LogicCore) -> FastAPI:
     app = FastAPI(title="GuardAD logic", version="0.1.0", description="Per-session safety logic.")
     install_error_handlers(app)
 
-    @app.get("/health/live")
-    async def live() -> dict[str, str]:
-        return {"status": "live"}
-
-    @app.get("/health/ready")
-    async def ready() -> dict[str, str]:
-        if not await core.ready():
-            raise NotReady("the session store is unreachable")
-        return {"status": "ready"}
+    add_health_routes(app, core.ready, "the session store is unreachable")
 
     @app.post("/v1/logic/{tenant}/sessions/{session_id}/steps")
     async def update(

@@ -88,9 +88,11 @@ async def test_fifty_concurrent_writers_on_one_session(store: WindowStore) -> No
 
     results = await asyncio.gather(*(write(seq) for seq in range(1, 51)))
     accepted = sorted(s for s in results if s is not None)
-    assert accepted and accepted[-1] == max(accepted)
     window = [w.seq for w in await core.window("t", "busy")]
-    assert window == accepted[-len(window) :] and window == sorted(set(window))
+    # Every step was either accepted or refused with a clear error; the window holds exactly the newest
+    # accepted steps, in order, each once (nothing lost, nothing interleaved).
+    assert len(window) == min(len(accepted), LOGIC.settings.window_length)
+    assert window == accepted[-len(window) :]
 
 
 async def test_many_sessions_concurrently(store: WindowStore) -> None:

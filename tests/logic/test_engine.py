@@ -80,8 +80,8 @@ def test_order_one_ignores_history_and_order_two_uses_it() -> None:
     after = _step(2)
     for order, expect in ((1, False), (2, True)):
         assessment = _logic(order).assess(after, [first.record])
-        i = assessment_index = _logic().constraint_names.index("stop_for_red")
-        assert assessment.active[assessment_index] is expect, order
+        i = _logic().constraint_names.index("stop_for_red")
+        assert assessment.active[i] is expect, order
         assert assessment.marginals[i] == pytest.approx(
             1 / (1 + math.exp(-(2.0 - 1.5))) if expect else 1 / (1 + math.exp(1.5))
         )
