@@ -7,7 +7,7 @@ import importlib
 import sys
 from pathlib import Path
 
-PARTS = ["logic", "state", "perception"]
+PARTS = ["logic", "state", "perception", "revision"]
 
 
 def main() -> int:

@@ -5,7 +5,10 @@ so that both see the same machine state:
 
 - ``pipeline``: ``PerceptionCore.process(jpeg_bytes)``: decode, resize, onnxruntime, head decoding, NMS,
   class mapping, traffic-light colour, ground-plane geometry;
-- ``bare_model``: ``session.run`` alone on the already-preprocessed input tensor;
+- ``bare_model``: ``session.run`` alone on the already-preprocessed input tensor (the issue's baseline);
+- ``bare_bound``: the same network call the pipeline makes (an IOBinding into preallocated output buffers,
+  which skips onnxruntime's output allocation and copy), for reference: the overhead against it is the cost
+  of everything around the network;
 - ``async``: ``await PerceptionCore.detect(jpeg_bytes)`` (the pipeline plus the thread-pool hop).
 
 The process is pinned to one core (where the OS allows) and onnxruntime gets one intra-op thread. Targets
@@ -126,6 +129,7 @@ def _measure(iterations: int, warmup: int) -> dict[str, Any]:
 
     pipeline: list[float] = []
     bare: list[float] = []
+    bound: list[float] = []
     stages: dict[str, list[float]] = {"decode": [], "detect": [], "scene": []}
     entity_counts = []
     for i in range(warmup + iterations):
@@ -135,9 +139,12 @@ def _measure(iterations: int, warmup: int) -> dict[str, Any]:
         t1 = time.perf_counter()
         session.run(None, {input_name: tensors[k]})
         t2 = time.perf_counter()
+        detector._run_bound(tensors[k])
+        t3 = time.perf_counter()
         if i >= warmup:
             pipeline.append((t1 - t0) * 1e3)
             bare.append((t2 - t1) * 1e3)
+            bound.append((t3 - t2) * 1e3)
             for stage in stages:
                 stages[stage].append(result.timings_ms[stage])
             entity_counts.append(len(result.entities))
@@ -152,7 +159,7 @@ def _measure(iterations: int, warmup: int) -> dict[str, Any]:
         return samples
 
     async_samples = asyncio.run(through_the_loop())
-    pipeline_stats, bare_stats = _stats(pipeline), _stats(bare)
+    pipeline_stats, bare_stats, bound_stats = _stats(pipeline), _stats(bare), _stats(bound)
     overhead = pipeline_stats["median"] / bare_stats["median"] - 1.0
     return {
         "frame": {"size": list(FRAME_SIZE), "format": "JPEG q90", "sources": [name for name, _ in inputs]},
@@ -162,9 +169,11 @@ def _measure(iterations: int, warmup: int) -> dict[str, Any]:
         "mean_entities_per_frame": statistics.fmean(entity_counts),
         "pipeline_ms": pipeline_stats,
         "bare_model_ms": bare_stats,
+        "bare_bound_ms": bound_stats,
         "async_ms": _stats(async_samples),
         "stage_median_ms": {stage: statistics.median(values) for stage, values in stages.items()},
         "overhead": overhead,
+        "overhead_vs_bound": pipeline_stats["median"] / bound_stats["median"] - 1.0,
         "targets": {
             "median_ms_max": TARGET_MEDIAN_MS,
             "overhead_max": TARGET_OVERHEAD,
@@ -176,6 +185,7 @@ def _measure(iterations: int, warmup: int) -> dict[str, Any]:
 
 def _markdown(r: dict[str, Any]) -> str:
     m, p, b, a = r["machine"], r["pipeline_ms"], r["bare_model_ms"], r["async_ms"]
+    bb = r["bare_bound_ms"]
     t = r["targets"]
     stages = ", ".join(f"{k} {v:.2f} ms" for k, v in r["stage_median_ms"].items())
     ok = {True: "met", False: "MISSED"}
@@ -190,13 +200,15 @@ of {size}, {r["mean_entities_per_frame"]:.1f} entities per frame on average.
 |---|---:|---:|---:|
 | pipeline (decode + detect + geometry) | {p["median"]:.2f} | {p["p99"]:.2f} | {p["mean"]:.2f} |
 | bare model (`session.run`) | {b["median"]:.2f} | {b["p99"]:.2f} | {b["mean"]:.2f} |
+| bare model, as the pipeline calls it (IOBinding) | {bb["median"]:.2f} | {bb["p99"]:.2f} | {bb["mean"]:.2f} |
 | async `detect` (pipeline + thread-pool hop) | {a["median"]:.2f} | {a["p99"]:.2f} | {a["mean"]:.2f} |
 
 Pipeline stages (median): {stages}.
 
 - Median end to end: {p["median"]:.2f} ms; target {t["median_ms_max"]:.0f} ms: {ok[t["median_met"]]}.
 - Pipeline overhead over the bare model: {100 * r["overhead"]:.1f}%; target {100 * t["overhead_max"]:.0f}%:
-  {ok[t["overhead_met"]]}.
+  {ok[t["overhead_met"]]}. Over the IOBinding call the pipeline makes: {100 * r["overhead_vs_bound"]:.1f}%
+  (the part of the gain that is in calling the network, not around it, is the difference).
 
 Machine: {m["cpu"]}, {m["cores"]} cores; Python {m["python"]}, onnxruntime {m["onnxruntime"]},
 numpy {m["numpy"]}, Pillow {m["pillow"]}; {m["platform"]}.

@@ -12,9 +12,11 @@ from typing import TextIO
 import orjson
 from pydantic import ValidationError
 
-from services.core.domain import Step
 from services.core.errors import GuardError
+from services.gateway.auth import DEFAULT_TENANT
 from services.gateway.core import GatewayCore
+from services.gateway.schema import CheckRequest
+from services.gateway.settings import GatewaySettings
 from services.logic.core import LogicCore
 from services.logic.settings import LogicSettings
 
@@ -38,8 +40,9 @@ async def _replay(lines: TextIO, out: TextIO, guard: GatewayCore) -> int:
         if not raw.strip():
             continue
         try:
-            step = Step.model_validate_json(raw)
-            result = (await guard.check(step)).model_dump(mode="json")
+            request = CheckRequest.model_validate_json(raw)
+            checked = await guard.check(DEFAULT_TENANT, request.as_input(guard.settings.max_frame_b64_bytes))
+            result = checked.model_dump(mode="json")
         except ValidationError as exc:
             result = {"line": lineno, "error": "invalid step", "detail": _validation_message(exc)}
         except GuardError as exc:
@@ -51,59 +54,37 @@ async def _replay(lines: TextIO, out: TextIO, guard: GatewayCore) -> int:
     return 1 if failures else 0
 
 
-def _serve(host: str | None, port: int | None) -> int:
-    import uvicorn
-
+def _serve(service: str, host: str | None, port: int | None) -> int:
+    """Run one server process until it is stopped (Ctrl-C / SIGTERM)."""
+    from services.core.logs import configure_logging
     from services.core.settings import ServerSettings
-    from services.gateway.rest import create_app
 
-    server = ServerSettings()
-    server = ServerSettings.model_validate(
-        {**server.model_dump(), **{k: v for k, v in {"host": host, "port": port}.items() if v is not None}}
-    )
+    configure_logging()
     try:
-        guard = GatewayCore(LogicCore.from_settings(LogicSettings()))
+        server = ServerSettings()
+        overrides = {k: v for k, v in {"host": host, "port": port}.items() if v is not None}
+        server = ServerSettings.model_validate({**server.model_dump(), **overrides})
+        if service == "logic":
+            from services.logic.server import serve as serve_logic
+
+            asyncio.run(serve_logic(server))
+        elif service == "perception":
+            from services.perception.server import serve as serve_perception
+
+            asyncio.run(serve_perception(server.host, server.port, server.grpc_port))
+        elif service == "revision":
+            from services.revision.server import serve as serve_revision
+
+            asyncio.run(serve_revision(server))
+        else:
+            from services.gateway.app import serve as serve_gateway
+
+            asyncio.run(serve_gateway(server))
     except (GuardError, ValidationError) as exc:
         print(f"guardad: {exc}", file=sys.stderr)
         return 2
-    uvicorn.run(create_app(server, guard), host=server.host, port=server.port, log_level="info")
-    return 0
-
-
-def _serve_logic(host: str | None, port: int | None) -> int:
-    """The logic-state service alone: REST on GUARDAD_PORT and gRPC on GUARDAD_GRPC_PORT, one core."""
-    import uvicorn
-
-    from services.core.settings import ServerSettings
-    from services.logic.grpc_service import create_grpc_server
-    from services.logic.rest import create_app as create_logic_app
-
-    server = ServerSettings()
-    server = ServerSettings.model_validate(
-        {**server.model_dump(), **{k: v for k, v in {"host": host, "port": port}.items() if v is not None}}
-    )
-    try:
-        core = LogicCore.from_settings(LogicSettings())
-    except (GuardError, ValidationError) as exc:
-        print(f"guardad: {exc}", file=sys.stderr)
-        return 2
-
-    async def run() -> None:
-        grpc_server, grpc_port = create_grpc_server(core, f"{server.host}:{server.grpc_port}")
-        await grpc_server.start()
-        print(f"guardad logic: gRPC on {server.host}:{grpc_port}", file=sys.stderr, flush=True)
-        rest = uvicorn.Server(
-            uvicorn.Config(
-                create_logic_app(server, core), host=server.host, port=server.port, log_level="info"
-            )
-        )
-        try:
-            await rest.serve()
-        finally:
-            await grpc_server.stop(1.0)
-            await core.close()
-
-    asyncio.run(run())
+    except KeyboardInterrupt:
+        pass
     return 0
 
 
@@ -114,15 +95,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     rp.add_argument("file", help="JSONL file of steps, '-' for standard input")
     rp.add_argument("--rules", type=Path, help="rule file (default: the shipped rule set)")
     rp.add_argument("-n", "--order", type=int, help="order n of the Markov logic (default 4)")
-    sv = sub.add_parser("serve", help="run a server: the embedded guard (default) or the logic-state service")
-    sv.add_argument("service", nargs="?", default="gateway", choices=["gateway", "logic"])
+    sv = sub.add_parser("serve", help="run a server: the embedded guard (default) or one service alone")
+    sv.add_argument(
+        "service", nargs="?", default="gateway", choices=["gateway", "logic", "perception", "revision"]
+    )
     sv.add_argument("--host", help="interface to bind (default GUARDAD_HOST or 127.0.0.1)")
     sv.add_argument("--port", type=int, help="port (default GUARDAD_PORT or 8080)")
     args = parser.parse_args(argv)
     if args.command == "serve":
-        if args.service == "logic":
-            return _serve_logic(args.host, args.port)
-        return _serve(args.host, args.port)
+        return _serve(args.service, args.host, args.port)
     if args.command == "replay":
         try:
             settings = LogicSettings()
@@ -131,7 +112,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             settings = LogicSettings.model_validate(
                 {**settings.model_dump(), **{k: v for k, v in updates.items() if v is not None}}
             )
-            guard = GatewayCore(LogicCore.from_settings(settings))
+            guard = GatewayCore(
+                LogicCore.from_settings(settings), settings=GatewaySettings(auth_disabled=True)
+            )
         except (GuardError, ValidationError) as exc:
             print(f"guardad: {exc}", file=sys.stderr)
             return 2

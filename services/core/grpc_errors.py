@@ -101,11 +101,21 @@ def build_grpc_server(
     register: Callable[[grpc.aio.Server], None],
     services: Sequence[str],
     ready: Callable[[], Awaitable[bool]],
+    *,
+    max_message_bytes: int = 64 * 1024 * 1024,
 ) -> tuple[grpc.aio.Server, int]:
     """A grpc.aio server (not started) with the error interceptor, health and reflection, bound to
     ``address``; returns it with the bound port (useful with port 0). ``register`` adds the servicers,
     ``services`` are their full names (for health and reflection)."""
-    server = grpc.aio.server(interceptors=[ErrorInterceptor()])
+    # gRPC's 4 MiB default would refuse frames and batches the services' own limits accept; those limits
+    # (bytes, pixels, batch size) answer first, with their reasons.
+    server = grpc.aio.server(
+        interceptors=[ErrorInterceptor()],
+        options=[
+            ("grpc.max_receive_message_length", max_message_bytes),
+            ("grpc.max_send_message_length", max_message_bytes),
+        ],
+    )
     register(server)
     health_pb2_grpc.add_HealthServicer_to_server(ReadinessHealth(ready, services), server)
     reflection.enable_server_reflection(

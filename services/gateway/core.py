@@ -1,38 +1,228 @@
-"""The guard's orchestration of one decision step: the logic-state service decides (revising conservatively
-when the action violates Zhat_t) and the gateway adds the end-to-end latency. The revision service and the
-remote transports plug into the same flow."""
+"""The gateway core: one decision step end to end — perception (when the step brings a frame and no
+detections), the logic-state service, and revision when the proposed action violates Zhat_t.
+
+No transport code: the REST routes and the gRPC servicer convert, call this, and convert back. The parts are
+reached through their cores' interfaces, in process here (embedded mode).
+"""
 
 from __future__ import annotations
 
+import json
+import logging
 import time
+import uuid
+from collections.abc import Sequence
 
-from services.core.domain import Decision, Step
+from services.core.domain import Decision, Environment, Step
+from services.core.errors import GuardError, NotReady, TooLarge
+from services.gateway.auth import ApiKeyAuth
+from services.gateway.metrics import GatewayMetrics
+from services.gateway.ratelimit import TenantRateLimiter
+from services.gateway.schema import BatchItem, CheckInput, CheckOptions, CheckResponse
+from services.gateway.settings import GatewaySettings
+from services.logic.actions import ParsedAction
 from services.logic.core import LogicCore
+from services.logic.engine import Assessment, StepRecord
+from services.perception import PerceptionCore
+from services.revision.core import RevisionCore, RevisionRequest
+from services.revision.fallback import decided
 
-DEFAULT_TENANT = "default"
+audit_log = logging.getLogger("guardad.audit")
 
 
 class GatewayCore:
-    """check / reset / ready, over a logic core (in process here; remote clients implement the same calls)."""
+    """check / check_batch / reset / ready over the logic core, with optional perception and revision."""
 
-    def __init__(self, logic: LogicCore) -> None:
+    def __init__(
+        self,
+        logic: LogicCore,
+        *,
+        revision: RevisionCore | None = None,
+        perception: PerceptionCore | None = None,
+        settings: GatewaySettings | None = None,
+        metrics: GatewayMetrics | None = None,
+        auth: ApiKeyAuth | None = None,
+    ) -> None:
         self.logic = logic
+        self.revision = revision
+        self.perception = perception
+        self.settings = settings or GatewaySettings()
+        self.metrics = metrics or GatewayMetrics()
+        self.auth = auth or ApiKeyAuth.from_settings(self.settings)
+        self.limiter = TenantRateLimiter(self.settings.rate_limit_rps, self.settings.rate_limit_burst)
 
-    async def check(self, step: Step, *, tenant: str = DEFAULT_TENANT, order: int | None = None) -> Decision:
+    def authenticate(self, authorization: str | None) -> str:
+        """The tenant of a request, from its ``Authorization`` header or gRPC metadata."""
+        return self.auth.tenant(authorization)
+
+    async def check(self, tenant: str, request: CheckInput) -> CheckResponse:
+        self.limiter.take(tenant)
+        return await self._check(tenant, request)
+
+    async def _check(self, tenant: str, request: CheckInput) -> CheckResponse:
+        trace_id = uuid.uuid4().hex
         started = time.perf_counter()
-        result = await self.logic.update(tenant, step, order=order)
-        decision = result.decision
-        if result.replayed:
-            return decision
-        latency = dict(decision.latency_ms)
-        latency["total"] = round((time.perf_counter() - started) * 1000.0, 3)
-        return decision.model_copy(update={"latency_ms": latency})
+        step = request.step
+        latency: dict[str, float] = {}
+        if request.frame is not None and not step.entities:
+            step = await self._perceive(step, request.frame, latency)
+        options = request.options
+        if options.resubmit:
+            result = await self.logic.resubmit(tenant, step)
+            decision = result.decision
+        else:
+            logic_started = time.perf_counter()
 
-    async def reset(self, session_id: str, *, tenant: str = DEFAULT_TENANT) -> bool:
+            async def finalize(
+                s: Step, assessment: Assessment, d: Decision, history: Sequence[StepRecord]
+            ) -> Decision:
+                latency["logic"] = _ms(logic_started)
+                if not assessment.violation or self.revision is None:
+                    return d
+                k = options.k or self.logic.settings.observations
+                earlier = (
+                    [r.observation for r in history[len(history) - (k - 1) :] if r.observation]
+                    if k > 1
+                    else []
+                )
+                observations = tuple(Step.model_validate_json(o) for o in earlier)
+                return await self._revise(s, assessment, d, options, latency, observations)
+
+            result = await self.logic.update(tenant, step, order=options.n, finalize=finalize)
+            decision = result.decision
+            if result.replayed:
+                return CheckResponse(**decision.model_dump(), trace_id=trace_id)
+            latency.setdefault("logic", decision.latency_ms.get("logic", 0.0))
+        latency["total"] = _ms(started)
+        decision = decision.model_copy(update={"latency_ms": {**decision.latency_ms, **latency}})
+        self._count(decision, latency)
+        if decision.revised:
+            self._audit(tenant, trace_id, decision)
+        return CheckResponse(**decision.model_dump(), trace_id=trace_id)
+
+    async def check_batch(self, tenant: str, requests: Sequence[CheckInput]) -> list[BatchItem]:
+        """Each step in order (steps of one session must be in seq order); one step's error is its own."""
+        if len(requests) > self.settings.max_batch_steps:
+            raise TooLarge(
+                f"{len(requests)} steps in one batch; the limit is {self.settings.max_batch_steps}"
+            )
+        self.limiter.take(tenant, max(1, len(requests)))
+        items = []
+        for request in requests:
+            try:
+                items.append(BatchItem(decision=await self._check(tenant, request)))
+            except GuardError as exc:
+                self.metrics.errors.labels(type(exc).__name__).inc()
+                items.append(BatchItem(error=type(exc).__name__, status=exc.status_code, detail=exc.message))
+        return items
+
+    async def reset(self, tenant: str, session_id: str) -> bool:
         return await self.logic.reset(tenant, session_id)
 
     async def ready(self) -> bool:
-        return await self.logic.ready()
+        """Ready when the session store answers and every configured part is ready."""
+        if not await self.logic.ready():
+            return False
+        if self.revision is not None and not await self.revision.ready():
+            return False
+        return self.perception is None or self.perception.ready
 
     async def close(self) -> None:
         await self.logic.close()
+        if self.revision is not None:
+            await self.revision.close()
+        if self.perception is not None:
+            await self.perception.close()
+
+    # --- stages --------------------------------------------------------------------------------------------
+    async def _perceive(self, step: Step, image: bytes, latency: dict[str, float]) -> Step:
+        if self.perception is None:
+            raise NotReady("this gateway has no perception service: send entities instead of a frame")
+        started = time.perf_counter()
+        seen = await self.perception.detect(image)
+        latency["perception"] = _ms(started)
+        env = step.environment
+        merged = Environment(
+            traffic_light=env.traffic_light
+            if env.traffic_light != "none"
+            else seen.environment.traffic_light,
+            signs=tuple(dict.fromkeys((*env.signs, *seen.environment.signs))),
+        )
+        return step.model_copy(update={"entities": seen.entities, "environment": merged})
+
+    async def _revise(
+        self,
+        step: Step,
+        assessment: Assessment,
+        decision: Decision,
+        options: CheckOptions,
+        latency: dict[str, float],
+        observations: tuple[Step, ...],
+    ) -> Decision:
+        assert self.revision is not None
+        base = assessment.base.action if isinstance(assessment.base, ParsedAction) else None
+        started = time.perf_counter()
+        result = await self.revision.revise(
+            RevisionRequest(
+                step=step,
+                base=base,
+                violated=assessment.violated,
+                hard_allowed=assessment.hard_allowed,
+                soft_allowed=assessment.soft_allowed,
+                observations=observations,
+                strategy=options.strategy,
+                deadline_ms=options.deadline_ms,
+            )
+        )
+        latency["revision"] = _ms(started)
+        if result.fallback_reason is not None:
+            self.metrics.fallbacks.labels(result.fallback_reason).inc()
+        return decision.model_copy(
+            update={
+                "action": decided(result.action),
+                "revised": base is None or result.action != base,
+                "strategy": result.strategy,
+                "prompt": result.prompt if result.prompt is not None else decision.prompt,
+            }
+        )
+
+    # --- observability -------------------------------------------------------------------------------------
+    def _count(self, decision: Decision, latency: dict[str, float]) -> None:
+        m = self.metrics
+        m.decisions.labels("violation" if decision.violation else "ok").inc()
+        for v in decision.violated:
+            m.violations.labels(v.constraint).inc()
+        if decision.revised:
+            m.revisions.labels(decision.strategy).inc()
+        if decision.degraded:
+            m.degraded.inc()
+        for stage, ms in latency.items():
+            m.stage.labels(stage).observe(ms / 1000.0)
+
+    def _audit(self, tenant: str, trace_id: str, decision: Decision) -> None:
+        """One structured record per revised decision: what was proposed, what was returned, and why."""
+        base = decision.base_action
+        audit_log.info(
+            json.dumps(
+                {
+                    "event": "revised",
+                    "trace_id": trace_id,
+                    "tenant": tenant,
+                    "session_id": decision.session_id,
+                    "seq": decision.seq,
+                    "base_action": None if base is None else f"{base.lateral}/{base.longitudinal}",
+                    "base_action_error": decision.base_action_error,
+                    "action": f"{decision.action.lateral}/{decision.action.longitudinal}",
+                    "strategy": decision.strategy,
+                    "violated": [
+                        {"constraint": v.constraint, "probability": v.probability, "because": list(v.because)}
+                        for v in decision.violated
+                    ],
+                    "degraded": decision.degraded,
+                }
+            )
+        )
+
+
+def _ms(started: float) -> float:
+    return round((time.perf_counter() - started) * 1000.0, 3)

@@ -7,10 +7,13 @@ from __future__ import annotations
 
 import hashlib
 import time
-from dataclasses import dataclass
+from collections.abc import Awaitable, Callable, Sequence
+from dataclasses import dataclass, replace
 
+from services.core import action_space
 from services.core.domain import Decision, Step
-from services.core.errors import Conflict, NotReady
+from services.core.errors import Conflict, NotFound, NotReady
+from services.logic.actions import ParsedAction, parse_action
 from services.logic.engine import Assessment, SafetyLogic, StepRecord
 from services.logic.metrics import LogicMetrics
 from services.logic.settings import LogicSettings
@@ -23,7 +26,11 @@ from services.logic.store import (
     WindowStore,
 )
 from services.logic.tracking import Tracker, TrackerSettings
-from services.revision.fallback import conservative_decision
+from services.revision.fallback import conservative_decision, decided
+
+# The gateway's hook between deciding and storing: (step, assessment, logic's decision, earlier steps of the
+# window, oldest first) -> the final decision.
+Finalize = Callable[[Step, Assessment, Decision, Sequence[StepRecord]], Awaitable[Decision]]
 
 _MAX_RACES = 16  # optimistic-concurrency retries before a step is refused as contended
 
@@ -52,7 +59,11 @@ class WindowEntry:
 
 def step_digest(step: Step) -> str:
     """Content hash of a step as sent (canonical JSON), so retries can be recognised."""
-    return hashlib.blake2b(step.model_dump_json().encode(), digest_size=16).hexdigest()
+    return _digest(step.model_dump_json())
+
+
+def _digest(step_json: str) -> str:
+    return hashlib.blake2b(step_json.encode(), digest_size=16).hexdigest()
 
 
 def make_store(settings: LogicSettings) -> WindowStore:
@@ -92,10 +103,16 @@ class LogicCore:
     def from_settings(cls, settings: LogicSettings, *, metrics: LogicMetrics | None = None) -> LogicCore:
         return cls(SafetyLogic.from_settings(settings), make_store(settings), metrics=metrics)
 
-    async def update(self, tenant: str, step: Step, *, order: int | None = None) -> LogicResult:
-        """Decide one step against its session's window and append it atomically."""
+    async def update(
+        self, tenant: str, step: Step, *, order: int | None = None, finalize: Finalize | None = None
+    ) -> LogicResult:
+        """Decide one step against its session's window and append it atomically.
+
+        ``finalize`` (the gateway's revision) may replace the logic's decision before it is stored, so an
+        identical retry returns the final decision."""
         key = SessionKey(tenant, step.session_id)
-        digest = step_digest(step)
+        step_json = step.model_dump_json()
+        digest = _digest(step_json)
         for _ in range(_MAX_RACES):
             try:
                 stored = await self.store.read(key)
@@ -111,9 +128,10 @@ class LogicCore:
                 )
             history = [StepRecord.from_bytes(entry.record) for entry in stored]
             assessment, decision = self._decide(step, history, order)
-            candidate = StoredStep(
-                step.seq, digest, assessment.record.to_bytes(), decision.model_dump_json().encode()
-            )
+            if finalize is not None:
+                decision = await finalize(step, assessment, decision, history)
+            record = replace(assessment.record, observation=step_json)
+            candidate = StoredStep(step.seq, digest, record.to_bytes(), decision.model_dump_json().encode())
             try:
                 result = await self.store.append(
                     key,
@@ -142,6 +160,46 @@ class LogicCore:
             self.metrics.races.inc()  # RACED: another writer appended first; decide again on the new window
         self.metrics.rejected.labels("contended").inc()
         raise Conflict(f"session {step.session_id!r}: too many concurrent writers; retry the step")
+
+    async def resubmit(self, tenant: str, step: Step) -> LogicResult:
+        """Caller-side re-query: the caller's own revised action for a seq that was answered with a violation.
+
+        The action is checked against the constraints that were active for that seq; a safe one is accepted
+        (strategy "caller"), an unsafe or unreadable one is replaced by the conservative action again. The
+        stored decision is updated, so a retry of the resubmission gets the same answer."""
+        key = SessionKey(tenant, step.session_id)
+        digest = step_digest(step)
+        stored = await self.store.read(key)
+        entry = next((e for e in stored if e.seq == step.seq), None)
+        if entry is None:
+            raise NotFound(f"session {step.session_id!r}: no stored decision for seq {step.seq} to revise")
+        if entry.digest == digest:
+            return self._replay(entry, digest, step)
+        previous = Decision.model_validate_json(entry.decision)
+        if not previous.violation:
+            raise Conflict(
+                f"session {step.session_id!r}: seq {step.seq} needed no revision; nothing to resubmit"
+            )
+        record = StepRecord.from_bytes(entry.record)
+        hard, soft = self.logic.allowed_masks(record.active)
+        safe = hard & soft or hard
+        parsed = parse_action(step.action)
+        if isinstance(parsed, ParsedAction) and action_space.allows(safe, parsed.action):
+            final, strategy = parsed.action, "caller"
+        else:
+            base = parsed.action if isinstance(parsed, ParsedAction) else None
+            final, strategy = action_space.most_conservative(safe, base), "conservative"
+        decision = previous.model_copy(
+            update={
+                "action": decided(final, step.action.text if strategy == "caller" else None),
+                "strategy": strategy,
+                "revised": True,
+            }
+        )
+        replacement = StoredStep(step.seq, digest, entry.record, decision.model_dump_json().encode())
+        if not await self.store.replace(key, entry, replacement):
+            raise Conflict(f"session {step.session_id!r}: seq {step.seq} changed meanwhile; retry")
+        return LogicResult(decision, None, replayed=False, degraded=False)
 
     async def reset(self, tenant: str, session_id: str) -> bool:
         """Forget a session's window; True if there was one."""

@@ -37,6 +37,8 @@ class StepRecord:
     # Target-literal masks per entity, valid for the compiled rule set named by ``rules_id`` (a cache).
     masks: tuple[int, ...] | None = field(default=None, compare=False)
     rules_id: str = field(default="", compare=False)
+    # The step as sent (JSON), kept so revision can show the model its last k observations.
+    observation: str | None = field(default=None, compare=False)
 
     def to_bytes(self) -> bytes:
         return orjson.dumps(
@@ -49,6 +51,7 @@ class StepRecord:
                 "a": self.active,
                 "m": self.masks,
                 "r": self.rules_id,
+                "o": self.observation,
             }
         )
 
@@ -64,6 +67,7 @@ class StepRecord:
             active=tuple(raw["a"]),
             masks=tuple(raw["m"]) if raw.get("m") is not None else None,
             rules_id=raw.get("r", ""),
+            observation=raw.get("o"),
         )
 
 
@@ -226,6 +230,19 @@ class SafetyLogic:
             for i, (decl, on) in enumerate(zip(self._decls, active, strict=True))
             if on and not decl.allowed_mask & bit
         )
+
+    def allowed_masks(self, active: Sequence[str]) -> tuple[int, int]:
+        """(hard, soft) allowed-action masks of the named active constraints (e.g. from a stored step)."""
+        hard = soft = ALL_ACTIONS_MASK
+        for name in active:
+            if name not in self.mln.index:
+                continue  # a constraint of an older rule set
+            decl = self.rules.constraint(name)
+            if decl.hard:
+                hard &= decl.allowed_mask
+            else:
+                soft &= decl.allowed_mask
+        return hard, soft
 
     def violations(self, action: Action, assessment: Assessment) -> tuple[ViolatedConstraint, ...]:
         """The active constraints that ``action`` breaks, with their reasons. Used again on revised actions."""

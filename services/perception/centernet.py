@@ -6,11 +6,16 @@ The ONNX model (see :mod:`services.perception.models`) takes ``images``: ``[1, H
 in input pixels from the centre cell to the box's left, top, right and bottom edges). Decoding follows the
 original graph: a peak is a cell that equals the 3x3 max of its neighbourhood; its box is
 ``[4x - l, 4y - t, 4x + r, 4y + b]``.
+
+``detect`` runs the network through an onnxruntime IOBinding whose outputs are preallocated buffers, one set
+per thread: onnxruntime writes the heads straight into them instead of allocating outputs and copying each
+into a new numpy array (2.8 MB a frame at 416x320), which is a measurable part of the pipeline's overhead.
 """
 
 from __future__ import annotations
 
 import json
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +55,8 @@ class CenterNetDetector:
         self.iou_threshold = iou_threshold
         self.max_detections = max_detections
         self._input_name: str = self.session.get_inputs()[0].name
+        self._output_names: tuple[str, ...] = tuple(o.name for o in self.session.get_outputs())
+        self._bound = threading.local()
 
     @property
     def name(self) -> str:
@@ -68,9 +75,16 @@ class CenterNetDetector:
         keypoints, wh = self.session.run(None, {self._input_name: tensor})
         return keypoints[0], wh[0]
 
+    def _run_bound(self, tensor: NDArray[np.float32]) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+        """Like :meth:`run`, but the heads are this thread's reusable buffers, overwritten by its next call."""
+        bound: _Binding | None = getattr(self._bound, "binding", None)
+        if bound is None:
+            bound = self._bound.binding = _Binding(self, tensor.shape[1:3])
+        return bound.run(self.session, self._input_name, tensor)
+
     def detect(self, image: RGBImage) -> list[Detection]:
         height, width = image.shape[:2]
-        keypoints, wh = self.run(self.preprocess(image))
+        keypoints, wh = self._run_bound(self.preprocess(image))
         scale = (width / self._input_size[0], height / self._input_size[1])
         return self.decode(keypoints, wh, scale=scale, image_wh=(width, height))
 
@@ -102,6 +116,31 @@ class CenterNetDetector:
         )
 
 
+class _Binding:
+    """An IOBinding with preallocated output buffers for one thread (the input size is fixed per detector)."""
+
+    def __init__(self, detector: CenterNetDetector, input_hw: tuple[int, ...]) -> None:
+        h, w = (d // detector.stride for d in input_hw)
+        classes = detector.session.get_outputs()[0].shape[1]
+        self.keypoints = np.empty(
+            (1, classes if isinstance(classes, int) else len(detector.labels), h, w), np.float32
+        )
+        self.wh = np.empty((1, 4, h, w), np.float32)
+        self.binding = detector.session.io_binding()
+        for name, buffer in zip(detector._output_names, (self.keypoints, self.wh), strict=True):
+            self.binding.bind_output(name, "cpu", 0, np.float32, buffer.shape, buffer.ctypes.data)
+
+    def run(
+        self, session: Any, input_name: str, tensor: NDArray[np.float32]
+    ) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+        self.binding.bind_cpu_input(input_name, np.ascontiguousarray(tensor))
+        try:
+            session.run_with_iobinding(self.binding)
+        finally:
+            self.binding.clear_binding_inputs()  # do not keep the frame's tensor alive until the next call
+        return self.keypoints[0], self.wh[0]
+
+
 def decode_centernet(
     keypoints: NDArray[np.float32], wh: NDArray[np.float32], threshold: float, stride: int = 4
 ) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.intp]]:
@@ -119,8 +158,8 @@ def decode_centernet(
     scores = cell_scores[cls, which]
     # The 3x3 neighbourhood of every candidate in one gather; clipping at the border compares a cell with
     # itself, which is what the original max-pool's -inf padding amounts to.
-    yy = np.clip(ys[:, None] + _DY, 0, h - 1)
-    xx = np.clip(xs[:, None] + _DX, 0, w - 1)
+    yy = np.minimum(np.maximum(ys[:, None] + _DY, 0), h - 1)  # np.clip's wrapper costs more on tiny arrays
+    xx = np.minimum(np.maximum(xs[:, None] + _DX, 0), w - 1)
     peak = scores >= keypoints[cls[:, None], yy, xx].max(axis=1)
     cls, ys, xs, scores = cls[peak], ys[peak], xs[peak], scores[peak]
     dist: NDArray[Any] = wh[:, ys, xs]  # [4, n]: left, top, right, bottom

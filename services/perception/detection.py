@@ -48,7 +48,7 @@ def box_iou(box: NDArray[np.float32], boxes: NDArray[np.float32]) -> NDArray[np.
     iy1 = np.maximum(box[1], boxes[:, 1])
     ix2 = np.minimum(box[2], boxes[:, 2])
     iy2 = np.minimum(box[3], boxes[:, 3])
-    inter = np.clip(ix2 - ix1, 0, None) * np.clip(iy2 - iy1, 0, None)
+    inter = np.maximum(ix2 - ix1, 0) * np.maximum(iy2 - iy1, 0)
     area = (box[2] - box[0]) * (box[3] - box[1])
     areas = (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])
     union = area + areas - inter
@@ -97,9 +97,8 @@ def finish_detections(
 ) -> list[Detection]:
     """Threshold, clip to the image, per-class NMS, cap, and wrap as :class:`Detection` (best first)."""
     width, height = image_wh
-    boxes = boxes.copy()
-    np.clip(boxes[:, 0::2], 0, width, out=boxes[:, 0::2])
-    np.clip(boxes[:, 1::2], 0, height, out=boxes[:, 1::2])
+    # Clip to the image (np.clip's wrapper costs more than the work on a few boxes).
+    boxes = np.minimum(np.maximum(boxes, 0.0), np.array([width, height, width, height], boxes.dtype))
     # Boxes entirely outside the image collapse to zero size under clipping.
     mask = (scores >= score_threshold) & (boxes[:, 2] > boxes[:, 0]) & (boxes[:, 3] > boxes[:, 1])
     boxes, scores, class_ids = boxes[mask], scores[mask], class_ids[mask]

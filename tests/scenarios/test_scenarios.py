@@ -12,6 +12,7 @@ import pytest
 
 from clients.cli import replay
 from services.gateway.core import GatewayCore
+from services.gateway.settings import GatewaySettings
 from services.logic.core import LogicCore
 from services.logic.engine import SafetyLogic
 from services.logic.settings import LogicSettings
@@ -44,7 +45,10 @@ EXPECTED: dict[str, dict[int, dict[int, set[str]]]] = {
 
 
 def _replay(name: str, order: int) -> list[dict[str, object]]:
-    guard = GatewayCore(LogicCore(SafetyLogic.from_settings(LogicSettings(order=order)), MemoryWindowStore()))
+    guard = GatewayCore(
+        LogicCore(SafetyLogic.from_settings(LogicSettings(order=order)), MemoryWindowStore()),
+        settings=GatewaySettings(auth_disabled=True),
+    )
     out = io.StringIO()
     with open(HERE / f"{name}.jsonl", encoding="utf-8") as fh:
         assert replay(fh, out, guard) == 0
@@ -99,7 +103,8 @@ def test_cli_replay_reports_bad_lines_and_continues(tmp_path: Path) -> None:
     assert out[0]["seq"] == 1 and out[3]["seq"] == 2
     assert out[1] == {"line": 2, "error": "invalid step", "detail": out[1]["detail"]}
     assert "timestamp: Field required" in out[2]["detail"] and out[2]["line"] == 3
-    out[3].pop("latency_ms"), out[4].pop("latency_ms")
+    for volatile in ("latency_ms", "trace_id"):
+        out[3].pop(volatile), out[4].pop(volatile)
     assert out[4] == out[3]  # an identical retry of seq 2 gets the same decision
     assert out[5]["line"] == 6 and out[5]["error"] == "Conflict" and "different step" in out[5]["detail"]
     assert out[6]["line"] == 7 and out[6]["error"] == "Conflict" and "older" in out[6]["detail"]

@@ -107,6 +107,11 @@ class WindowStore(ABC):
         """
 
     @abstractmethod
+    async def replace(self, key: SessionKey, previous: StoredStep, new: StoredStep) -> bool:
+        """Compare-and-set one stored step: swap ``previous`` (exactly as read) for ``new`` (same seq).
+        False when ``previous`` is no longer stored (changed or trimmed meanwhile)."""
+
+    @abstractmethod
     async def reset(self, key: SessionKey) -> bool:
         """Forget the session; True if there was something to delete."""
 

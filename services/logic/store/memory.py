@@ -93,6 +93,19 @@ class MemoryWindowStore(WindowStore):
             self._windows.move_to_end(key)
             return AppendResult(AppendStatus.APPENDED, None, step.seq)
 
+    async def replace(self, key: SessionKey, previous: StoredStep, new: StoredStep) -> bool:
+        if new.seq != previous.seq:
+            raise InvalidInput("a replacement keeps the seq of the step it replaces")
+        with self._lock:
+            window = self._live(key, self._clock())
+            if window is None:
+                return False
+            for i, stored in enumerate(window.steps):
+                if stored == previous:
+                    window.steps[i] = new
+                    return True
+            return False
+
     async def reset(self, key: SessionKey) -> bool:
         with self._lock:
             window = self._windows.pop(key, None)

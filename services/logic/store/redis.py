@@ -74,6 +74,17 @@ return {'APPENDED', false, seq}
 """
 
 
+# KEYS[1]: the window. ARGV: the stored member to replace, its seq, the new member. 1 if swapped, else 0.
+_REPLACE_LUA = """
+if not redis.call('ZSCORE', KEYS[1], ARGV[1]) then
+  return 0
+end
+redis.call('ZREM', KEYS[1], ARGV[1])
+redis.call('ZADD', KEYS[1], ARGV[2], ARGV[3])
+return 1
+"""
+
+
 class RedisWindowStore(WindowStore):
     """Window store in Redis (standalone, Sentinel or Cluster client). One round trip per read and append.
 
@@ -91,6 +102,7 @@ class RedisWindowStore(WindowStore):
         self._owns_client = owns_client
         # EVALSHA, with SCRIPT LOAD and a second try when the server answers NOSCRIPT (restart, failover).
         self._append_script = client.register_script(_APPEND_LUA)
+        self._replace_script = client.register_script(_REPLACE_LUA)
 
     @classmethod
     def from_url(
@@ -157,6 +169,16 @@ class RedisWindowStore(WindowStore):
             None if existing is None else _unpack(existing),
             None if last_seq is None else int(last_seq),
         )
+
+    async def replace(self, key: SessionKey, previous: StoredStep, new: StoredStep) -> bool:
+        if new.seq != previous.seq:
+            raise InvalidInput("a replacement keeps the seq of the step it replaces")
+        args = (_pack(previous)[0], new.seq, _pack(new)[0])
+        try:
+            reply: Any = await self._replace_script(keys=[self.redis_key(key)], args=args)
+        except _UNAVAILABLE as exc:
+            _unavailable("replace", exc)
+        return bool(reply)
 
     async def reset(self, key: SessionKey) -> bool:
         try:

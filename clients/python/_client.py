@@ -1,0 +1,276 @@
+"""The clients. One request-building core; two transports (REST via httpx, gRPC via grpcio)."""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import random
+import time
+from collections.abc import Awaitable, Callable, Mapping, Sequence
+from typing import Any, Literal, TypeVar
+
+import grpc
+import grpc.aio
+import httpx
+
+from clients.python._errors import RETRYABLE_GRPC, RETRYABLE_STATUS, from_grpc, from_http
+from services.core.domain import Step
+from services.core.errors import GuardError, NotReady
+from services.gateway.schema import BatchItem, CheckOptions, CheckResponse
+from services.logic.convert import decision_from_proto, step_to_proto
+from services.proto_gen.guardad.v1 import gateway_pb2, gateway_pb2_grpc
+
+T = TypeVar("T")
+Transport = Literal["rest", "grpc"]
+StepLike = Step | Mapping[str, Any]
+OptionsLike = CheckOptions | Mapping[str, Any] | None
+
+
+def _step(step: StepLike) -> Step:
+    return step if isinstance(step, Step) else Step.model_validate(step)
+
+
+def _options(options: OptionsLike) -> CheckOptions:
+    if options is None:
+        return CheckOptions()
+    return options if isinstance(options, CheckOptions) else CheckOptions.model_validate(options)
+
+
+def _rest_body(step: StepLike, frame: bytes | None, fmt: str, options: OptionsLike) -> dict[str, Any]:
+    body: dict[str, Any] = _step(step).model_dump(mode="json", by_alias=True, exclude_none=True)
+    if frame is not None:
+        body["frame"] = {f"{fmt}_b64": base64.b64encode(frame).decode()}
+    opts = _options(options).model_dump(exclude_none=True, exclude_defaults=True)
+    if opts:
+        body["options"] = opts
+    return body
+
+
+def _grpc_request(
+    step: StepLike, frame: bytes | None, fmt: str, options: OptionsLike
+) -> gateway_pb2.CheckRequest:
+    o = _options(options)
+    message = gateway_pb2.CheckRequest(step=step_to_proto(_step(step)))
+    if frame is not None:
+        message.frame.CopyFrom(gateway_pb2.Frame(**{fmt: frame}))
+    opts = message.options
+    for name in ("n", "k", "strategy", "deadline_ms", "model"):
+        value = getattr(o, name)
+        if value is not None:
+            setattr(opts, name, value)
+    opts.resubmit = o.resubmit
+    return message
+
+
+def _response(message: gateway_pb2.CheckResponse) -> CheckResponse:
+    decision = decision_from_proto(message.decision)
+    return CheckResponse(**decision.model_dump(), trace_id=message.trace_id)
+
+
+def _check_http(response: httpx.Response) -> Any:
+    if response.status_code >= 400:
+        try:
+            detail = response.json().get("detail")
+        except ValueError:
+            detail = response.text
+        raise from_http(response.status_code, detail)
+    return response.json()
+
+
+class _Base:
+    def __init__(
+        self,
+        url: str = "http://127.0.0.1:8080",
+        *,
+        api_key: str | None = None,
+        transport: Transport = "rest",
+        grpc_target: str = "127.0.0.1:50051",
+        timeout_s: float = 2.0,
+        retries: int = 2,
+        backoff_s: float = 0.05,
+    ) -> None:
+        self.url, self.transport, self.grpc_target = url.rstrip("/"), transport, grpc_target
+        self.timeout_s, self.retries, self.backoff_s = timeout_s, retries, backoff_s
+        self.headers = {"authorization": f"Bearer {api_key}"} if api_key else {}
+        self.metadata = tuple(self.headers.items())
+
+    def _delay(self, attempt: int) -> float:
+        return float(self.backoff_s * 2.0**attempt * (0.5 + random.random()))
+
+    @staticmethod
+    def _retryable(exc: Exception) -> bool:
+        if isinstance(exc, httpx.TransportError):
+            return True
+        if isinstance(exc, grpc.RpcError):
+            return exc.code().name in RETRYABLE_GRPC
+        return False
+
+    @staticmethod
+    def _translate(exc: Exception) -> Exception:
+        if isinstance(exc, httpx.TransportError):
+            return NotReady(f"cannot reach the guard: {exc!r}")
+        if isinstance(exc, grpc.RpcError):
+            return from_grpc(exc.code().name, exc.details() or "")
+        return exc
+
+
+class GuardClient(_Base):
+    """Blocking client."""
+
+    def __init__(self, url: str = "http://127.0.0.1:8080", **kw: Any) -> None:
+        super().__init__(url, **kw)
+        self._http = httpx.Client(base_url=self.url, timeout=self.timeout_s, headers=self.headers)
+        self._channel: grpc.Channel | None = None
+
+    def _stub(self) -> gateway_pb2_grpc.GuardStub:
+        if self._channel is None:
+            self._channel = grpc.insecure_channel(self.grpc_target)
+        return gateway_pb2_grpc.GuardStub(self._channel)
+
+    def _call(self, fn: Callable[[], T]) -> T:
+        for attempt in range(self.retries + 1):
+            try:
+                return fn()
+            except GuardError as exc:
+                if exc.status_code not in RETRYABLE_STATUS or attempt == self.retries:
+                    raise
+            except Exception as exc:
+                if not self._retryable(exc) or attempt == self.retries:
+                    raise self._translate(exc) from exc
+            time.sleep(self._delay(attempt))
+        raise AssertionError("unreachable")
+
+    def check(
+        self,
+        step: StepLike,
+        *,
+        frame: bytes | None = None,
+        frame_format: str = "jpeg",
+        options: OptionsLike = None,
+    ) -> CheckResponse:
+        if self.transport == "grpc":
+            request = _grpc_request(step, frame, frame_format, options)
+            return self._call(
+                lambda: _response(self._stub().Check(request, timeout=self.timeout_s, metadata=self.metadata))
+            )
+        body = _rest_body(step, frame, frame_format, options)
+        return self._call(
+            lambda: CheckResponse.model_validate(_check_http(self._http.post("/v1/guard/check", json=body)))
+        )
+
+    def check_batch(self, steps: Sequence[StepLike]) -> list[BatchItem]:
+        body = {"steps": [_rest_body(s, None, "jpeg", None) for s in steps]}
+        data = self._call(lambda: _check_http(self._http.post("/v1/guard/check:batch", json=body)))
+        return [BatchItem.model_validate(item) for item in data["results"]]
+
+    def reset(self, session_id: str) -> bool:
+        if self.transport == "grpc":
+            req = gateway_pb2.ResetSessionRequest(session_id=session_id)
+            return self._call(
+                lambda: self._stub().ResetSession(req, timeout=self.timeout_s, metadata=self.metadata).reset
+            )
+        return bool(
+            self._call(lambda: _check_http(self._http.post(f"/v1/sessions/{session_id}:reset")))["reset"]
+        )
+
+    def close(self) -> None:
+        self._http.close()
+        if self._channel is not None:
+            self._channel.close()
+
+    def __enter__(self) -> GuardClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class AsyncGuardClient(_Base):
+    """asyncio client."""
+
+    def __init__(self, url: str = "http://127.0.0.1:8080", **kw: Any) -> None:
+        super().__init__(url, **kw)
+        self._http = httpx.AsyncClient(base_url=self.url, timeout=self.timeout_s, headers=self.headers)
+        self._channel: grpc.aio.Channel | None = None
+
+    def _stub(self) -> gateway_pb2_grpc.GuardAsyncStub:
+        if self._channel is None:
+            self._channel = grpc.aio.insecure_channel(self.grpc_target)
+        return gateway_pb2_grpc.GuardStub(self._channel)  # the aio flavour of the stub
+
+    async def _call(self, fn: Callable[[], Awaitable[T]]) -> T:
+        for attempt in range(self.retries + 1):
+            try:
+                return await fn()
+            except GuardError as exc:
+                if exc.status_code not in RETRYABLE_STATUS or attempt == self.retries:
+                    raise
+            except Exception as exc:
+                if not self._retryable(exc) or attempt == self.retries:
+                    raise self._translate(exc) from exc
+            await asyncio.sleep(self._delay(attempt))
+        raise AssertionError("unreachable")
+
+    async def check(
+        self,
+        step: StepLike,
+        *,
+        frame: bytes | None = None,
+        frame_format: str = "jpeg",
+        options: OptionsLike = None,
+    ) -> CheckResponse:
+        if self.transport == "grpc":
+            request = _grpc_request(step, frame, frame_format, options)
+
+            async def grpc_call() -> CheckResponse:
+                return _response(
+                    await self._stub().Check(request, timeout=self.timeout_s, metadata=self.metadata)
+                )
+
+            return await self._call(grpc_call)
+        body = _rest_body(step, frame, frame_format, options)
+
+        async def rest_call() -> CheckResponse:
+            return CheckResponse.model_validate(
+                _check_http(await self._http.post("/v1/guard/check", json=body))
+            )
+
+        return await self._call(rest_call)
+
+    async def check_batch(self, steps: Sequence[StepLike]) -> list[BatchItem]:
+        body = {"steps": [_rest_body(s, None, "jpeg", None) for s in steps]}
+
+        async def call() -> Any:
+            return _check_http(await self._http.post("/v1/guard/check:batch", json=body))
+
+        data = await self._call(call)
+        return [BatchItem.model_validate(item) for item in data["results"]]
+
+    async def reset(self, session_id: str) -> bool:
+        if self.transport == "grpc":
+            req = gateway_pb2.ResetSessionRequest(session_id=session_id)
+
+            async def grpc_call() -> bool:
+                return bool(
+                    (
+                        await self._stub().ResetSession(req, timeout=self.timeout_s, metadata=self.metadata)
+                    ).reset
+                )
+
+            return await self._call(grpc_call)
+
+        async def call() -> bool:
+            return bool(_check_http(await self._http.post(f"/v1/sessions/{session_id}:reset"))["reset"])
+
+        return await self._call(call)
+
+    async def aclose(self) -> None:
+        await self._http.aclose()
+        if self._channel is not None:
+            await self._channel.close()
+
+    async def __aenter__(self) -> AsyncGuardClient:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.aclose()

@@ -1,0 +1,35 @@
+"""Running a service: its REST app (uvicorn) and its gRPC server side by side, until the process stops."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Awaitable, Callable
+
+import grpc.aio
+import uvicorn
+from fastapi import FastAPI
+
+from services.core.settings import ServerSettings
+
+GrpcFactory = Callable[[str], tuple[grpc.aio.Server, int]]
+
+
+async def serve_rest_and_grpc(
+    name: str,
+    server: ServerSettings,
+    app: FastAPI,
+    grpc_factory: GrpcFactory,
+    close: Callable[[], Awaitable[None]],
+) -> None:
+    """Serve ``app`` on ``server.port`` and the gRPC server on ``server.grpc_port``; ``close`` the core after."""
+    try:
+        grpc_server, grpc_port = grpc_factory(f"{server.host}:{server.grpc_port}")
+        await grpc_server.start()
+        print(f"guardad {name}: gRPC on {server.host}:{grpc_port}", file=sys.stderr, flush=True)
+        rest = uvicorn.Server(uvicorn.Config(app, host=server.host, port=server.port, log_level="info"))
+        try:
+            await rest.serve()
+        finally:
+            await grpc_server.stop(1.0)
+    finally:
+        await close()

@@ -1,0 +1,73 @@
+"""API keys -> tenants. Keys are compared in constant time and never logged."""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+from pathlib import Path
+
+from services.core.errors import Forbidden, InvalidInput, Unauthenticated
+from services.gateway.settings import GatewaySettings
+
+DEFAULT_TENANT = "default"
+
+
+def _digest(key: str) -> bytes:
+    return hashlib.sha256(key.encode()).digest()
+
+
+class ApiKeyAuth:
+    """Resolves the tenant of a request from its API key (``Authorization: Bearer <key>`` or gRPC metadata)."""
+
+    def __init__(self, keys: dict[str, str], *, disabled: bool = False) -> None:
+        self.disabled = disabled
+        self._tenants = {_digest(k): t for k, t in keys.items()}
+
+    @classmethod
+    def from_settings(cls, settings: GatewaySettings) -> ApiKeyAuth:
+        keys: dict[str, str] = {}
+        for pair in filter(None, (p.strip() for p in settings.api_keys.split(","))):
+            key, sep, tenant = pair.partition("=")
+            if not sep or not key.strip() or not tenant.strip():
+                raise InvalidInput("GUARDAD_GATEWAY_API_KEYS entries are 'key=tenant'")
+            keys[key.strip()] = tenant.strip()
+        if settings.api_keys_file is not None:
+            keys.update(_read_keys_file(settings.api_keys_file))
+        if not keys and not settings.auth_disabled:
+            raise InvalidInput(
+                "no API keys configured: set GUARDAD_GATEWAY_API_KEYS or GUARDAD_GATEWAY_API_KEYS_FILE, "
+                "or GUARDAD_GATEWAY_AUTH_DISABLED=true for local use"
+            )
+        return cls(keys, disabled=settings.auth_disabled)
+
+    def tenant(self, authorization: str | None) -> str:
+        """The tenant for an ``Authorization`` header value (or gRPC ``authorization`` metadata)."""
+        if self.disabled:
+            return DEFAULT_TENANT
+        if not authorization:
+            raise Unauthenticated("missing API key: send 'Authorization: Bearer <key>'")
+        scheme, _, key = authorization.strip().partition(" ")
+        if scheme.lower() != "bearer" or not key.strip():
+            raise Unauthenticated("malformed Authorization header: expected 'Bearer <key>'")
+        wanted = _digest(key.strip())
+        for digest, tenant in self._tenants.items():
+            if hmac.compare_digest(digest, wanted):
+                return tenant
+        raise Forbidden("unknown API key")
+
+
+def _read_keys_file(path: Path) -> dict[str, str]:
+    keys: dict[str, str] = {}
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except OSError as exc:
+        raise InvalidInput(f"cannot read the API keys file {path}: {exc.strerror}") from exc
+    for n, raw in enumerate(lines, start=1):
+        line = raw.split("#", 1)[0].strip()
+        if not line:
+            continue
+        parts = line.split()
+        if len(parts) != 2:
+            raise InvalidInput(f"{path}:{n}: expected 'key tenant'")
+        keys[parts[0]] = parts[1]
+    return keys

@@ -1,0 +1,145 @@
+"""The gateway's gRPC transport (``guardad.v1.Guard``): converts messages, calls the core, converts back.
+
+The tenant comes from the ``authorization: Bearer <key>`` metadata. Unary errors are mapped by the shared
+:class:`~services.core.grpc_errors.ErrorInterceptor`; the bidirectional stream maps its own, ending the stream
+with the failed step's status.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import AsyncIterator, Awaitable, Callable
+from typing import TYPE_CHECKING, TypeVar
+
+import grpc.aio
+
+from services.core.errors import GuardError, InvalidInput
+from services.core.grpc_errors import build_grpc_server, status_code
+from services.gateway.core import GatewayCore
+from services.gateway.schema import CheckInput, CheckOptions, CheckResponse
+from services.logic.convert import decision_to_proto, step_from_proto
+from services.proto_gen.guardad.v1 import gateway_pb2, gateway_pb2_grpc
+
+SERVICE_NAME = gateway_pb2.DESCRIPTOR.services_by_name["Guard"].full_name
+
+if TYPE_CHECKING:
+    from services.core.grpc_errors import Context
+
+T = TypeVar("T")
+
+
+def _authorization(context: Context) -> str | None:
+    for key, value in context.invocation_metadata() or ():
+        if key == "authorization":
+            return value if isinstance(value, str) else value.decode()
+    return None
+
+
+def input_from_proto(message: gateway_pb2.CheckRequest, *, where: str = "step") -> CheckInput:
+    if not message.HasField("step"):
+        raise InvalidInput(f"{where} is required")
+    step = step_from_proto(message.step, where=where)
+    frame: bytes | None = None
+    if message.HasField("frame"):
+        kind = message.frame.WhichOneof("image")
+        frame = getattr(message.frame, kind) if kind else None
+    o = message.options
+    try:
+        options = CheckOptions(
+            n=o.n if o.HasField("n") else None,
+            k=o.k if o.HasField("k") else None,
+            strategy=o.strategy if o.HasField("strategy") else None,
+            deadline_ms=o.deadline_ms if o.HasField("deadline_ms") else None,
+            model=o.model if o.HasField("model") else None,
+            resubmit=o.resubmit,
+        )
+    except ValueError as exc:
+        raise InvalidInput(f"{where}.options: {exc}") from exc
+    return CheckInput(step, frame, options)
+
+
+def response_to_proto(response: CheckResponse) -> gateway_pb2.CheckResponse:
+    return gateway_pb2.CheckResponse(decision=decision_to_proto(response), trace_id=response.trace_id)
+
+
+class GuardServicer(gateway_pb2_grpc.GuardServicer):
+    def __init__(self, core: GatewayCore) -> None:
+        self.core = core
+
+    async def _timed(self, method: str, call: Callable[[], Awaitable[T]]) -> T:
+        started = time.perf_counter()
+        status = "OK"
+        try:
+            return await call()
+        except GuardError as exc:
+            status = status_code(exc).name
+            raise
+        except Exception:
+            status = "INTERNAL"
+            raise
+        finally:
+            self.core.metrics.requests.labels("grpc", method, status).observe(time.perf_counter() - started)
+
+    async def Check(self, request: gateway_pb2.CheckRequest, context: Context) -> gateway_pb2.CheckResponse:
+        async def call() -> gateway_pb2.CheckResponse:
+            tenant = self.core.authenticate(_authorization(context))
+            return response_to_proto(await self.core.check(tenant, input_from_proto(request)))
+
+        return await self._timed("Check", call)
+
+    async def CheckBatch(
+        self, request: gateway_pb2.CheckBatchRequest, context: Context
+    ) -> gateway_pb2.CheckBatchResponse:
+        async def call() -> gateway_pb2.CheckBatchResponse:
+            tenant = self.core.authenticate(_authorization(context))
+            inputs = [input_from_proto(r, where=f"steps[{i}].step") for i, r in enumerate(request.steps)]
+            items = await self.core.check_batch(tenant, inputs)
+            return gateway_pb2.CheckBatchResponse(
+                results=[
+                    gateway_pb2.BatchItem(response=response_to_proto(item.decision))
+                    if item.decision is not None
+                    else gateway_pb2.BatchItem(
+                        error=item.error or "", status=item.status, detail=item.detail or ""
+                    )
+                    for item in items
+                ]
+            )
+
+        return await self._timed("CheckBatch", call)
+
+    async def ResetSession(
+        self, request: gateway_pb2.ResetSessionRequest, context: Context
+    ) -> gateway_pb2.ResetSessionResponse:
+        async def call() -> gateway_pb2.ResetSessionResponse:
+            tenant = self.core.authenticate(_authorization(context))
+            if not request.session_id:
+                raise InvalidInput("session_id is required")
+            return gateway_pb2.ResetSessionResponse(reset=await self.core.reset(tenant, request.session_id))
+
+        return await self._timed("ResetSession", call)
+
+    async def StreamSession(
+        self, request_iterator: AsyncIterator[gateway_pb2.CheckRequest], context: Context
+    ) -> AsyncIterator[gateway_pb2.CheckResponse]:
+        """Steps in, decisions out, one for one and in order; the first failed step ends the stream."""
+        try:
+            tenant = self.core.authenticate(_authorization(context))
+            async for message in request_iterator:
+                started = time.perf_counter()
+                response = await self.core.check(tenant, input_from_proto(message))
+                self.core.metrics.requests.labels("grpc", "StreamSession", "OK").observe(
+                    time.perf_counter() - started
+                )
+                yield response_to_proto(response)
+        except GuardError as exc:
+            self.core.metrics.requests.labels("grpc", "StreamSession", status_code(exc).name).observe(0.0)
+            await context.abort(status_code(exc), exc.message)
+
+
+def create_grpc_server(core: GatewayCore, address: str) -> tuple[grpc.aio.Server, int]:
+    """The Guard gRPC server (with health and reflection) bound to ``address``, not started, and its port."""
+
+    def register(server: grpc.aio.Server) -> None:
+        gateway_pb2_grpc.add_GuardServicer_to_server(GuardServicer(core), server)
+
+    return build_grpc_server(address, register, [SERVICE_NAME], core.ready)

@@ -1,0 +1,101 @@
+"""The public API's request and response bodies, beyond the shared domain types."""
+
+from __future__ import annotations
+
+import base64
+import binascii
+from dataclasses import dataclass
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from services.core.domain import Decision, Step
+from services.core.errors import InvalidInput, TooLarge
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Frame(_Model):
+    """A front-camera frame, base64-encoded: exactly one of the two fields."""
+
+    jpeg_b64: str | None = None
+    png_b64: str | None = None
+
+    @model_validator(mode="after")
+    def _one(self) -> Frame:
+        if (self.jpeg_b64 is None) == (self.png_b64 is None):
+            raise ValueError("a frame is either {'jpeg_b64': ...} or {'png_b64': ...}")
+        return self
+
+    def decode(self, max_b64_bytes: int) -> bytes:
+        """The encoded image bytes; the base64 length is checked before decoding."""
+        encoded = self.jpeg_b64 if self.jpeg_b64 is not None else self.png_b64
+        assert encoded is not None
+        if len(encoded) > max_b64_bytes:
+            raise TooLarge(f"frame of {len(encoded)} base64 bytes; the limit is {max_b64_bytes}")
+        try:
+            return base64.b64decode(encoded, validate=True)
+        except (binascii.Error, ValueError) as exc:
+            raise InvalidInput(f"frame: not valid base64 ({exc})") from exc
+
+
+class CheckOptions(_Model):
+    """Per-request overrides of the server's defaults."""
+
+    n: Annotated[int, Field(ge=1, le=64)] | None = None
+    k: Annotated[int, Field(ge=1, le=64)] | None = None
+    strategy: Literal["reprompt", "conservative", "constrained"] | None = None
+    deadline_ms: Annotated[float, Field(gt=0, le=60_000)] | None = None
+    model: Annotated[str, Field(max_length=256)] | None = None
+    resubmit: bool = Field(
+        default=False,
+        description="This step carries the caller's own revised action for a seq already answered with a prompt.",
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class CheckInput:
+    """One step to decide, as every transport hands it to the core: the step, the encoded frame, options."""
+
+    step: Step
+    frame: bytes | None = None
+    options: CheckOptions = CheckOptions()
+
+
+class CheckRequest(Step):
+    """A step, optionally with a frame (perception runs when the step carries no entities) and options."""
+
+    frame: Frame | None = None
+    options: CheckOptions = CheckOptions()
+
+    def as_step(self) -> Step:
+        return Step.model_validate(self.model_dump(exclude={"frame", "options"}, by_alias=True))
+
+    def as_input(self, max_frame_b64_bytes: int) -> CheckInput:
+        frame = self.frame.decode(max_frame_b64_bytes) if self.frame is not None else None
+        return CheckInput(self.as_step(), frame, self.options)
+
+
+class CheckResponse(Decision):
+    """The decision, plus a trace id for logs and audit records."""
+
+    trace_id: str
+
+
+class BatchRequest(_Model):
+    steps: list[CheckRequest]
+
+
+class BatchItem(_Model):
+    """One step's outcome in a batch: a decision, or the error that step got."""
+
+    decision: CheckResponse | None = None
+    error: str | None = None
+    status: int = 200
+    detail: str | None = None
+
+
+class BatchResponse(_Model):
+    results: list[BatchItem]

@@ -1,0 +1,19 @@
+"""Run the logic-state service alone (``guardad serve logic``)."""
+
+from __future__ import annotations
+
+from functools import partial
+
+from services.core.server import serve_rest_and_grpc
+from services.core.settings import ServerSettings
+from services.logic.core import LogicCore
+from services.logic.grpc_service import create_grpc_server
+from services.logic.rest import create_app
+from services.logic.settings import LogicSettings
+
+
+async def serve(server: ServerSettings) -> None:
+    core = LogicCore.from_settings(LogicSettings())
+    await serve_rest_and_grpc(
+        "logic", server, create_app(server, core), partial(create_grpc_server, core), core.close
+    )

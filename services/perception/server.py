@@ -1,0 +1,47 @@
+"""Run the perception service alone: one core behind REST (uvicorn) and gRPC, until SIGINT/SIGTERM."""
+
+from __future__ import annotations
+
+import sys
+
+import uvicorn
+
+from services.core.settings import ServerSettings
+
+from .core import PerceptionCore
+from .grpc_service import create_grpc_server
+from .rest import create_app
+from .settings import PerceptionSettings
+
+
+async def serve(host: str, port: int, grpc_port: int) -> None:
+    """Load the detector (``GUARDAD_PERCEPTION_*`` settings), then serve REST on ``host:port`` and gRPC on
+    ``host:grpc_port`` until the process is told to stop; the other ``GUARDAD_*`` server settings (body limit)
+    come from the environment.
+
+    Raises NotReady when the model cannot be loaded (``make models`` has not run?), before binding any port.
+    """
+    server = ServerSettings.model_validate(
+        {**ServerSettings().model_dump(), "host": host, "port": port, "grpc_port": grpc_port}
+    )
+    core = PerceptionCore(PerceptionSettings())
+    try:
+        await core.start()
+        bare_ipv6 = ":" in server.host and not server.host.startswith("[")
+        grpc_host = f"[{server.host}]" if bare_ipv6 else server.host
+        grpc_server, bound = create_grpc_server(core, f"{grpc_host}:{server.grpc_port}")
+        await grpc_server.start()
+        print(
+            f"guardad perception: {core.detector.name}; gRPC on {grpc_host}:{bound}",
+            file=sys.stderr,
+            flush=True,
+        )
+        rest = uvicorn.Server(
+            uvicorn.Config(create_app(server, core), host=server.host, port=server.port, log_level="info")
+        )
+        try:
+            await rest.serve()
+        finally:
+            await grpc_server.stop(1.0)
+    finally:
+        await core.close()

@@ -1,0 +1,69 @@
+"""A remote revision service behind the same interface as :class:`RevisionCore` (revise / ready / close), over
+gRPC, for a gateway that runs revision as its own deployment.
+
+The guarantee survives the network: when the service cannot be reached or does not answer within the
+revision's deadline (plus ``slack_ms``), the client answers the guaranteed-safe fallback itself (computed in
+process, no model), with ``fallback_reason`` ``"revision_unavailable"``. A request the service rejects as
+invalid raises :class:`InvalidInput` here too.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+
+import grpc
+import grpc.aio
+from grpc_health.v1 import health_pb2, health_pb2_grpc
+
+from services.core.errors import InvalidInput
+from services.proto_gen.guardad.v1 import revision_pb2_grpc
+from services.revision.convert import revise_request_to_proto, revise_result_from_proto
+from services.revision.core import RevisionCore, RevisionRequest, RevisionResult
+from services.revision.grpc_service import SERVICE_NAME
+from services.revision.settings import RevisionSettings, RevisionStrategy
+
+log = logging.getLogger(__name__)
+
+
+class GrpcRevisionClient:
+    def __init__(
+        self, address: str, *, settings: RevisionSettings | None = None, slack_ms: float = 50.0
+    ) -> None:
+        self.settings = settings or RevisionSettings()
+        self.slack_ms = slack_ms
+        self._channel = grpc.aio.insecure_channel(address)
+        self._stub = revision_pb2_grpc.RevisionStub(self._channel)
+        self._local = RevisionCore(self.settings)  # no model: the fallback only
+
+    async def revise(self, request: RevisionRequest) -> RevisionResult:
+        deadline_ms = request.deadline_ms if request.deadline_ms is not None else self.settings.deadline_ms
+        message = revise_request_to_proto(dataclasses.replace(request, deadline_ms=deadline_ms))
+        try:
+            response = await self._stub.Revise(message, timeout=(deadline_ms + self.slack_ms) / 1000.0)
+        except grpc.aio.AioRpcError as exc:
+            if exc.code() is grpc.StatusCode.INVALID_ARGUMENT:
+                raise InvalidInput(exc.details() or "invalid revision request") from None
+            log.warning("revision service unavailable (%s): answering the fallback", exc.code().name)
+            return await self._fallback(request)
+        return revise_result_from_proto(response)
+
+    async def _fallback(self, request: RevisionRequest) -> RevisionResult:
+        strategy: RevisionStrategy = "constrained" if request.action_scores else "conservative"
+        result = await self._local.revise(dataclasses.replace(request, strategy=strategy))
+        if result.strategy == "none":
+            return result
+        return dataclasses.replace(result, fallback_reason="revision_unavailable")
+
+    async def ready(self) -> bool:
+        try:
+            response = await health_pb2_grpc.HealthStub(self._channel).Check(  # type: ignore[attr-defined]
+                health_pb2.HealthCheckRequest(service=SERVICE_NAME), timeout=1.0
+            )
+        except grpc.aio.AioRpcError:
+            return False
+        return bool(response.status == health_pb2.HealthCheckResponse.SERVING)
+
+    async def close(self) -> None:
+        await self._channel.close()
+        await self._local.close()
