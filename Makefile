@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 HOST ?= 127.0.0.1
 PORT ?= 8080
 
-.PHONY: install models run test lint format bench generate clean
+.PHONY: install models run up down test lint format bench generate clean
 
 $(STAMP): pyproject.toml
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "need $(PYTHON) (Python 3.11+)"; exit 1; }
@@ -26,6 +26,13 @@ models: $(STAMP)
 # Local use: auth is switched off explicitly here (deployments set GUARDAD_GATEWAY_API_KEYS instead).
 run: install
 	GUARDAD_GATEWAY_AUTH_DISABLED=$${GUARDAD_GATEWAY_AUTH_DISABLED:-true} $(VENV)/bin/guardad serve --host $(HOST) --port $(PORT)
+
+# The real topology as local processes (Redis, perception, logic, revision, gateway); `make down` stops it.
+up: install
+	$(PY) scripts/topology.py up --gateway-port $(PORT)
+
+down:
+	@test -x $(PY) && $(PY) scripts/topology.py down || true
 
 test: install
 	$(PY) -m ruff check .

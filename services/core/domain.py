@@ -153,6 +153,9 @@ class Action(_Model):
 
 
 ACTION_COUNT = len(LATERALS) * len(LONGITUDINALS)
+
+# Sequence numbers stay exact in every store and wire format (Redis scores are doubles, JSON numbers too).
+MAX_SEQ = 2**53 - 1
 ALL_ACTIONS_MASK = (1 << ACTION_COUNT) - 1
 
 
@@ -181,7 +184,7 @@ class Step(_Model):
     """One decision point of one session."""
 
     session_id: str = Field(min_length=1, max_length=256)
-    seq: Annotated[int, Field(ge=0)]
+    seq: Annotated[int, Field(ge=0, le=MAX_SEQ)]
     timestamp: FiniteFloat
     action: ActionInput
     entities: tuple[Entity, ...] = ()

@@ -1,26 +1,111 @@
-"""REST plumbing shared by the services: the error handler and the request-size guard."""
+"""REST plumbing shared by the services: the error handler, the error body's schema and the request-size
+guard."""
 
 from __future__ import annotations
 
 from collections.abc import Awaitable, Callable
+from http import HTTPStatus
+from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from pydantic import BaseModel
+from starlette.exceptions import HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from services.core.errors import GuardError, NotReady
+from services.core.errors import (
+    Conflict,
+    DeadlineExceeded,
+    Forbidden,
+    GuardError,
+    InvalidInput,
+    NotFound,
+    NotReady,
+    RateLimited,
+    TooLarge,
+    Unauthenticated,
+)
+
+# The taxonomy's name for an HTTP status the framework answers itself (bad body encoding, unknown route, ...).
+_ERROR_NAMES = {
+    cls.status_code: cls.__name__
+    for cls in (
+        InvalidInput,
+        NotFound,
+        Conflict,
+        TooLarge,
+        Unauthenticated,
+        Forbidden,
+        RateLimited,
+        NotReady,
+        DeadlineExceeded,
+    )
+}
+
+
+class FieldError(BaseModel):
+    """One malformed field of a request: where (dotted, without ``body``) and what is wrong."""
+
+    loc: str
+    msg: str
+
+
+class ErrorBody(BaseModel):
+    """Every error response: the error class (``InvalidInput``, ``TooLarge``, ...) and what went wrong, a
+    message or, for a malformed request, the list of malformed fields."""
+
+    error: str
+    detail: str | list[FieldError]
+
+
+def _error_name(status: int) -> str:
+    if status in _ERROR_NAMES:
+        return _ERROR_NAMES[status]
+    try:
+        return "".join(HTTPStatus(status).phrase.split())
+    except ValueError:
+        return "HTTPError"
+
+
+def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
+    """The ``responses=`` of a route that may answer with these error statuses (all with :class:`ErrorBody`)."""
+    return {code: {"model": ErrorBody, "description": HTTPStatus(code).phrase} for code in codes}
 
 
 def _validation_detail(exc: RequestValidationError) -> list[dict[str, object]]:
     return [
-        {"loc": ".".join(str(p) for p in err.get("loc", ()) if p != "body"), "msg": err.get("msg", "")}
+        {"loc": ".".join(str(p) for p in err.get("loc", ()) if p != "body"), "msg": str(err.get("msg", ""))}
         for err in exc.errors()
     ]
 
 
+def _openapi_without_422(app: FastAPI) -> Callable[[], dict[str, Any]]:
+    """FastAPI documents a 422 for every route with parameters; these services answer 400 instead."""
+
+    generate = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is not None:
+            return app.openapi_schema
+        spec = generate()
+        for item in spec.get("paths", {}).values():
+            for operation in item.values():
+                if isinstance(operation, dict):
+                    operation.get("responses", {}).pop("422", None)
+        schemas = spec.get("components", {}).get("schemas", {})
+        for name in ("HTTPValidationError", "ValidationError"):
+            schemas.pop(name, None)
+        app.openapi_schema = spec
+        return spec
+
+    return openapi
+
+
 def install_error_handlers(app: FastAPI) -> None:
-    """One handler for the taxonomy (status from the error class) and one for malformed requests (400)."""
+    """One handler for the taxonomy (status from the error class), one for malformed requests (400) and one
+    for the framework's own errors (unreadable body, unknown route), all with an :class:`ErrorBody`;
+    the OpenAPI description documents the 400 (routes add theirs with :func:`error_responses`), not 422."""
 
     async def guard_error(_: Request, exc: Exception) -> JSONResponse:
         assert isinstance(exc, GuardError)
@@ -33,8 +118,18 @@ def install_error_handlers(app: FastAPI) -> None:
             status_code=400,
         )
 
+    async def http_error(_: Request, exc: Exception) -> JSONResponse:
+        assert isinstance(exc, HTTPException)
+        return JSONResponse(
+            {"error": _error_name(exc.status_code), "detail": str(exc.detail)},
+            status_code=exc.status_code,
+            headers=exc.headers,
+        )
+
     app.add_exception_handler(GuardError, guard_error)
+    app.add_exception_handler(HTTPException, http_error)
     app.add_exception_handler(RequestValidationError, invalid_request)
+    app.openapi = _openapi_without_422(app)  # type: ignore[method-assign]
 
 
 def add_health_routes(app: FastAPI, ready: Callable[[], Awaitable[bool]], not_ready: str) -> None:
@@ -44,7 +139,7 @@ def add_health_routes(app: FastAPI, ready: Callable[[], Awaitable[bool]], not_re
     async def live() -> dict[str, str]:
         return {"status": "live"}
 
-    @app.get("/health/ready")
+    @app.get("/health/ready", responses=error_responses(503))
     async def health_ready() -> dict[str, str]:
         if not await ready():
             raise NotReady(not_ready)

@@ -1,4 +1,4 @@
-"""Composition of the embedded guard: every core in one process, wired from its settings."""
+"""Composition of the gateway: each part in process (embedded, the default) or a remote gRPC client."""
 
 from __future__ import annotations
 
@@ -13,31 +13,50 @@ from services.core.settings import ServerSettings
 from services.gateway.core import GatewayCore
 from services.gateway.grpc_service import create_grpc_server
 from services.gateway.metrics import GatewayMetrics
+from services.gateway.ports import LocalPerception, LogicPort, PerceptionPort, RevisionPort
 from services.gateway.rest import create_app
 from services.gateway.settings import GatewaySettings
+from services.logic.client import GrpcLogicClient
 from services.logic.core import LogicCore
 from services.logic.metrics import LogicMetrics
 from services.logic.settings import LogicSettings
 from services.perception import PerceptionCore, PerceptionSettings
+from services.perception.client import GrpcPerceptionClient
+from services.revision.client import GrpcRevisionClient
 from services.revision.core import RevisionCore
 from services.revision.settings import RevisionSettings
 
 log = logging.getLogger("guardad")
 
 
-async def build_embedded(
+async def build_gateway(
     gateway: GatewaySettings | None = None,
     logic: LogicSettings | None = None,
     revision: RevisionSettings | None = None,
     perception: PerceptionSettings | None = None,
 ) -> GatewayCore:
-    """The gateway with the logic, revision and (when enabled) perception cores in process, sharing one
-    metrics registry. Raises NotReady when perception is enabled but its model cannot be loaded."""
+    """The gateway over its parts: each one in process, or remote where its ``*_target`` setting names a gRPC
+    address. In-process cores share the gateway's metrics registry. Raises NotReady when in-process
+    perception is enabled but its model cannot be loaded."""
     gateway = gateway or GatewaySettings()
+    logic = logic or LogicSettings()
+    revision = revision or RevisionSettings()
     registry = CollectorRegistry()
-    logic_core = LogicCore.from_settings(logic or LogicSettings(), metrics=LogicMetrics(registry))
-    perception_core: PerceptionCore | None = None
-    if gateway.perception:
+    timeout = gateway.remote_timeout_s
+    logic_port: LogicPort = (
+        GrpcLogicClient(gateway.logic_target, timeout_s=timeout)
+        if gateway.logic_target
+        else LogicCore.from_settings(logic, metrics=LogicMetrics(registry))
+    )
+    revision_port: RevisionPort = (
+        GrpcRevisionClient(gateway.revision_target, settings=revision)
+        if gateway.revision_target
+        else RevisionCore.from_settings(revision)
+    )
+    perception_port: PerceptionPort | None = None
+    if gateway.perception_target:
+        perception_port = GrpcPerceptionClient(gateway.perception_target, timeout_s=timeout)
+    elif gateway.perception:
         perception_core = PerceptionCore(perception or PerceptionSettings())
         try:
             await perception_core.start()
@@ -47,18 +66,20 @@ async def build_embedded(
                 f"{exc.message} (run `make models`, or set GUARDAD_GATEWAY_PERCEPTION=false to serve steps "
                 "with detections only)"
             ) from exc
+        perception_port = LocalPerception(perception_core)
     return GatewayCore(
-        logic_core,
-        revision=RevisionCore.from_settings(revision or RevisionSettings()),
-        perception=perception_core,
+        logic_port,
+        revision=revision_port,
+        perception=perception_port,
         settings=gateway,
         metrics=GatewayMetrics(registry),
+        observations=logic.observations,
     )
 
 
 async def serve(server: ServerSettings) -> None:
-    """The embedded guard: REST on ``server.port`` and gRPC on ``server.grpc_port`` until stopped."""
-    core = await build_embedded()
+    """The gateway: REST on ``server.port`` and gRPC on ``server.grpc_port`` until stopped."""
+    core = await build_gateway()
     await serve_rest_and_grpc(
         "gateway", server, create_app(server, core), partial(create_grpc_server, core), core.close
     )

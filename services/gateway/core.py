@@ -14,17 +14,15 @@ import uuid
 from collections.abc import Sequence
 
 from services.core.domain import Decision, Environment, Step
-from services.core.errors import GuardError, NotReady, TooLarge
+from services.core.errors import GuardError, InvalidInput, TooLarge
 from services.gateway.auth import ApiKeyAuth
 from services.gateway.metrics import GatewayMetrics
+from services.gateway.ports import LogicPort, PerceptionPort, RevisionPort
 from services.gateway.ratelimit import TenantRateLimiter
 from services.gateway.schema import BatchItem, CheckInput, CheckOptions, CheckResponse
 from services.gateway.settings import GatewaySettings
-from services.logic.actions import ParsedAction
-from services.logic.core import LogicCore
-from services.logic.engine import Assessment, StepRecord
-from services.perception import PerceptionCore
-from services.revision.core import RevisionCore, RevisionRequest
+from services.logic.core import Verdict
+from services.revision.core import RevisionRequest
 from services.revision.fallback import decided
 
 audit_log = logging.getLogger("guardad.audit")
@@ -35,15 +33,17 @@ class GatewayCore:
 
     def __init__(
         self,
-        logic: LogicCore,
+        logic: LogicPort,
         *,
-        revision: RevisionCore | None = None,
-        perception: PerceptionCore | None = None,
+        revision: RevisionPort | None = None,
+        perception: PerceptionPort | None = None,
         settings: GatewaySettings | None = None,
         metrics: GatewayMetrics | None = None,
         auth: ApiKeyAuth | None = None,
+        observations: int = 2,
     ) -> None:
         self.logic = logic
+        self.observations = observations  # k: the model's last k observations on a re-query
         self.revision = revision
         self.perception = perception
         self.settings = settings or GatewaySettings()
@@ -73,20 +73,11 @@ class GatewayCore:
         else:
             logic_started = time.perf_counter()
 
-            async def finalize(
-                s: Step, assessment: Assessment, d: Decision, history: Sequence[StepRecord]
-            ) -> Decision:
+            async def finalize(verdict: Verdict) -> Decision:
                 latency["logic"] = _ms(logic_started)
-                if not assessment.violation or self.revision is None:
-                    return d
-                k = options.k or self.logic.settings.observations
-                earlier = (
-                    [r.observation for r in history[len(history) - (k - 1) :] if r.observation]
-                    if k > 1
-                    else []
-                )
-                observations = tuple(Step.model_validate_json(o) for o in earlier)
-                return await self._revise(s, assessment, d, options, latency, observations)
+                if self.revision is None:
+                    return verdict.decision
+                return await self._revise(verdict, options, latency)
 
             result = await self.logic.update(tenant, step, order=options.n, finalize=finalize)
             decision = result.decision
@@ -125,7 +116,7 @@ class GatewayCore:
             return False
         if self.revision is not None and not await self.revision.ready():
             return False
-        return self.perception is None or self.perception.ready
+        return self.perception is None or await self.perception.ready()
 
     async def close(self) -> None:
         await self.logic.close()
@@ -137,7 +128,7 @@ class GatewayCore:
     # --- stages --------------------------------------------------------------------------------------------
     async def _perceive(self, step: Step, image: bytes, latency: dict[str, float]) -> Step:
         if self.perception is None:
-            raise NotReady("this gateway has no perception service: send entities instead of a frame")
+            raise InvalidInput("this gateway runs no perception: send the step's entities instead of a frame")
         started = time.perf_counter()
         seen = await self.perception.detect(image)
         latency["perception"] = _ms(started)
@@ -150,26 +141,19 @@ class GatewayCore:
         )
         return step.model_copy(update={"entities": seen.entities, "environment": merged})
 
-    async def _revise(
-        self,
-        step: Step,
-        assessment: Assessment,
-        decision: Decision,
-        options: CheckOptions,
-        latency: dict[str, float],
-        observations: tuple[Step, ...],
-    ) -> Decision:
+    async def _revise(self, verdict: Verdict, options: CheckOptions, latency: dict[str, float]) -> Decision:
         assert self.revision is not None
-        base = assessment.base.action if isinstance(assessment.base, ParsedAction) else None
+        decision = verdict.decision
+        base = verdict.base
         started = time.perf_counter()
         result = await self.revision.revise(
             RevisionRequest(
-                step=step,
+                step=verdict.step,
                 base=base,
-                violated=assessment.violated,
-                hard_allowed=assessment.hard_allowed,
-                soft_allowed=assessment.soft_allowed,
-                observations=observations,
+                violated=decision.violated,
+                hard_allowed=verdict.hard_allowed,
+                soft_allowed=verdict.soft_allowed,
+                observations=verdict.observations(options.k or self.observations),
                 strategy=options.strategy,
                 deadline_ms=options.deadline_ms,
             )

@@ -3,19 +3,33 @@
 from __future__ import annotations
 
 import time
-from typing import Annotated
+from typing import Annotated, Any
 
-from fastapi import FastAPI, Header, Response
+from fastapi import FastAPI, Header, Path, Response
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from services.core.rest import BodySizeLimit, add_health_routes, install_error_handlers
+from services.core.rest import BodySizeLimit, add_health_routes, error_responses, install_error_handlers
 from services.core.settings import ServerSettings
 from services.gateway.core import GatewayCore
 from services.gateway.metrics import GatewayMetrics
 from services.gateway.schema import BatchRequest, BatchResponse, CheckRequest, CheckResponse
 
 Authorization = Annotated[str | None, Header(description="Bearer <API key>")]
+SessionId = Annotated[str, Path(min_length=1, max_length=256, description="the session to forget")]
+
+# What each route may answer besides 200 (every error body is ``{"error": ..., "detail": ...}``); a body over
+# the size limit is a 413 anywhere.
+_AUTH = (400, 401, 403, 413)
+CHECK_ERRORS = error_responses(*_AUTH, 404, 409, 429, 503, 504)
+BATCH_ERRORS = error_responses(*_AUTH, 429)
+RESET_ERRORS = error_responses(*_AUTH, 503)
+METRICS_RESPONSES: dict[int | str, dict[str, Any]] = {
+    200: {
+        "description": "Prometheus text exposition",
+        "content": {"text/plain": {"schema": {"type": "string"}}},
+    }
+}
 
 
 def create_app(settings: ServerSettings, core: GatewayCore) -> FastAPI:
@@ -27,16 +41,16 @@ def create_app(settings: ServerSettings, core: GatewayCore) -> FastAPI:
     install_error_handlers(app)
     add_health_routes(app, core.ready, "a part of the guard is not ready (session store, model or service)")
 
-    @app.get("/metrics", include_in_schema=False)
+    @app.get("/metrics", response_class=Response, responses=METRICS_RESPONSES)
     async def metrics() -> Response:
         return Response(generate_latest(core.metrics.registry), media_type=CONTENT_TYPE_LATEST)
 
-    @app.post("/v1/guard/check", response_model=CheckResponse)
+    @app.post("/v1/guard/check", response_model=CheckResponse, responses=CHECK_ERRORS)
     async def check(request: CheckRequest, authorization: Authorization = None) -> CheckResponse:
         tenant = core.authenticate(authorization)
         return await core.check(tenant, request.as_input(core.settings.max_frame_b64_bytes))
 
-    @app.post("/v1/guard/check:batch", response_model=BatchResponse)
+    @app.post("/v1/guard/check:batch", response_model=BatchResponse, responses=BATCH_ERRORS)
     async def check_batch(request: BatchRequest, authorization: Authorization = None) -> BatchResponse:
         tenant = core.authenticate(authorization)
         limit = core.settings.max_frame_b64_bytes
@@ -44,8 +58,8 @@ def create_app(settings: ServerSettings, core: GatewayCore) -> FastAPI:
             results=await core.check_batch(tenant, [r.as_input(limit) for r in request.steps])
         )
 
-    @app.post("/v1/sessions/{session_id}:reset")
-    async def reset(session_id: str, authorization: Authorization = None) -> dict[str, bool]:
+    @app.post("/v1/sessions/{session_id}:reset", responses=RESET_ERRORS)
+    async def reset(session_id: SessionId, authorization: Authorization = None) -> dict[str, bool]:
         tenant = core.authenticate(authorization)
         return {"reset": await core.reset(tenant, session_id)}
 

@@ -15,6 +15,18 @@ class GatewaySettings(BaseSettings):
         env_prefix="GUARDAD_GATEWAY_", extra="ignore", frozen=True, use_attribute_docstrings=True
     )
 
+    logic_target: str = ""
+    """gRPC address (host:port) of a remote logic-state service; empty runs it in process."""
+
+    perception_target: str = ""
+    """gRPC address of a remote perception service; empty runs it in process (when ``perception`` is on)."""
+
+    revision_target: str = ""
+    """gRPC address of a remote revision service; empty runs it in process."""
+
+    remote_timeout_s: float = Field(default=1.0, gt=0.0)
+    """Bound on each call to a remote logic or perception service (revision is bounded by its deadline)."""
+
     perception: bool = True
     """Run perception in process for steps that bring a frame and no detections (needs `make models`)."""
 

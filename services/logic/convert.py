@@ -20,7 +20,7 @@ from services.core.domain import (
     TrafficLight,
 )
 from services.core.errors import InvalidInput
-from services.logic.core import WindowEntry
+from services.logic.core import LogicResult, Verdict, WindowEntry
 from services.proto_gen.guardad.v1 import logic_pb2, types_pb2
 
 MAX_ORDER = 64  # the largest n a request may ask for (as LogicSettings.order allows)
@@ -230,3 +230,23 @@ def window_entry_from_proto(message: logic_pb2.WindowEntry) -> WindowEntry:
         tracks=tuple(message.tracks),
         decision=decision_from_proto(message.decision, where="entry.decision"),
     )
+
+
+def update_response_to_proto(result: LogicResult) -> logic_pb2.UpdateResponse:
+    message = logic_pb2.UpdateResponse(
+        decision=decision_to_proto(result.decision), replayed=result.replayed, degraded=result.degraded
+    )
+    if result.verdict is not None:
+        v = result.verdict
+        message.hard_allowed, message.soft_allowed = v.hard_allowed, v.soft_allowed
+        message.earlier.extend(step_to_proto(Step.model_validate_json(o)) for o in v.earlier)
+    return message
+
+
+def update_response_from_proto(message: logic_pb2.UpdateResponse, step: Step) -> LogicResult:
+    decision = decision_from_proto(message.decision)
+    verdict = None
+    if not message.replayed:
+        earlier = tuple(step_from_proto(s, where="earlier").model_dump_json() for s in message.earlier)
+        verdict = Verdict(step, decision, message.hard_allowed, message.soft_allowed, earlier)
+    return LogicResult(decision, verdict, replayed=message.replayed, degraded=message.degraded)

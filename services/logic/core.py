@@ -7,12 +7,12 @@ from __future__ import annotations
 
 import hashlib
 import time
-from collections.abc import Awaitable, Callable, Sequence
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, replace
 
 from services.core import action_space
-from services.core.domain import Decision, Step
-from services.core.errors import Conflict, NotFound, NotReady
+from services.core.domain import Action, Decision, Step
+from services.core.errors import Conflict, InvalidInput, NotFound, NotReady
 from services.logic.actions import ParsedAction, parse_action
 from services.logic.engine import Assessment, SafetyLogic, StepRecord
 from services.logic.metrics import LogicMetrics
@@ -28,9 +28,32 @@ from services.logic.store import (
 from services.logic.tracking import Tracker, TrackerSettings
 from services.revision.fallback import conservative_decision, decided
 
-# The gateway's hook between deciding and storing: (step, assessment, logic's decision, earlier steps of the
-# window, oldest first) -> the final decision.
-Finalize = Callable[[Step, Assessment, Decision, Sequence[StepRecord]], Awaitable[Decision]]
+
+@dataclass(frozen=True, slots=True)
+class Verdict:
+    """What revision needs of a decided step, the same in process and over the wire: the logic's decision,
+    the actions the active constraints allow, and the window's earlier steps as sent."""
+
+    step: Step
+    decision: Decision
+    hard_allowed: int
+    soft_allowed: int
+    earlier: tuple[str, ...] = ()  # JSON of the window's earlier steps, oldest first
+
+    @property
+    def base(self) -> Action | None:
+        b = self.decision.base_action
+        return None if b is None else Action(lateral=b.lateral, longitudinal=b.longitudinal)
+
+    def observations(self, k: int) -> tuple[Step, ...]:
+        """The last ``k - 1`` earlier steps: with the current one, the model's last k observations."""
+        if k <= 1:
+            return ()
+        return tuple(Step.model_validate_json(o) for o in self.earlier[-(k - 1) :])
+
+
+# The gateway's hook between deciding and storing: the logic's verdict -> the final decision (revision).
+Finalize = Callable[[Verdict], Awaitable[Decision]]
 
 _MAX_RACES = 16  # optimistic-concurrency retries before a step is refused as contended
 
@@ -40,7 +63,7 @@ class LogicResult:
     """The outcome of one update: the decision, and how it was reached."""
 
     decision: Decision
-    assessment: Assessment | None  # None when the decision was replayed from the store
+    verdict: Verdict | None  # None when the decision was replayed from the store
     replayed: bool  # an identical retry: the stored decision is returned again
     degraded: bool  # the store was unreachable: decided without history, conservatively
 
@@ -128,8 +151,15 @@ class LogicCore:
                 )
             history = [StepRecord.from_bytes(entry.record) for entry in stored]
             assessment, decision = self._decide(step, history, order)
-            if finalize is not None:
-                decision = await finalize(step, assessment, decision, history)
+            verdict = Verdict(
+                step,
+                decision,
+                assessment.hard_allowed,
+                assessment.soft_allowed,
+                tuple(r.observation for r in history if r.observation is not None),
+            )
+            if finalize is not None and decision.violation:
+                decision = await finalize(verdict)
             record = replace(assessment.record, observation=step_json)
             candidate = StoredStep(step.seq, digest, record.to_bytes(), decision.model_dump_json().encode())
             try:
@@ -144,7 +174,7 @@ class LogicCore:
                 return self._degraded(step, order)
             if result.status is AppendStatus.APPENDED:
                 self.metrics.decisions.labels("violation" if decision.violation else "ok").inc()
-                return LogicResult(decision, assessment, replayed=False, degraded=False)
+                return LogicResult(decision, verdict, replayed=False, degraded=False)
             if result.status is AppendStatus.DUPLICATE and result.existing is not None:
                 return self._replay(result.existing, digest, step)
             if result.status is AppendStatus.SEQ_CONFLICT:
@@ -200,6 +230,18 @@ class LogicCore:
         if not await self.store.replace(key, entry, replacement):
             raise Conflict(f"session {step.session_id!r}: seq {step.seq} changed meanwhile; retry")
         return LogicResult(decision, None, replayed=False, degraded=False)
+
+    async def commit(self, tenant: str, session_id: str, seq: int, decision: Decision) -> None:
+        """Replace the stored decision of ``seq`` (the gateway's revised one, in remote mode)."""
+        key = SessionKey(tenant, session_id)
+        entry = next((e for e in await self.store.read(key) if e.seq == seq), None)
+        if entry is None:
+            raise NotFound(f"session {session_id!r}: no stored step with seq {seq}")
+        if decision.seq != seq or decision.session_id != session_id:
+            raise InvalidInput("the decision to commit belongs to another step")
+        replacement = StoredStep(seq, entry.digest, entry.record, decision.model_dump_json().encode())
+        if not await self.store.replace(key, entry, replacement):
+            raise Conflict(f"session {session_id!r}: seq {seq} changed meanwhile; retry")
 
     async def reset(self, tenant: str, session_id: str) -> bool:
         """Forget a session's window; True if there was one."""
@@ -265,6 +307,6 @@ class LogicCore:
         """The store is unreachable: decide without history (n=1) under the conservative policy."""
         self.metrics.degraded.inc()
         assessment, decision = self._decide(step, [], 1)
-        return LogicResult(
-            decision.model_copy(update={"degraded": True}), assessment, replayed=False, degraded=True
-        )
+        decision = decision.model_copy(update={"degraded": True})
+        verdict = Verdict(step, decision, assessment.hard_allowed, assessment.soft_allowed)
+        return LogicResult(decision, verdict, replayed=False, degraded=True)

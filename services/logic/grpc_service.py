@@ -13,9 +13,10 @@ import grpc.aio
 from services.core.errors import InvalidInput
 from services.core.grpc_errors import build_grpc_server
 from services.logic.convert import (
-    decision_to_proto,
+    decision_from_proto,
     order_from_proto,
     step_from_proto,
+    update_response_to_proto,
     window_entry_to_proto,
 )
 from services.logic.core import LogicCore
@@ -44,9 +45,20 @@ class LogicServicer(logic_pb2_grpc.LogicServicer):
         result = await self.core.update(
             tenant, step_from_proto(request.step), order=order_from_proto(request)
         )
-        return logic_pb2.UpdateResponse(
-            decision=decision_to_proto(result.decision), replayed=result.replayed, degraded=result.degraded
-        )
+        return update_response_to_proto(result)
+
+    async def Resubmit(self, request: logic_pb2.UpdateRequest, context: Context) -> logic_pb2.UpdateResponse:
+        tenant = _required(request.tenant, "tenant")
+        if not request.HasField("step"):
+            raise InvalidInput("step is required")
+        return update_response_to_proto(await self.core.resubmit(tenant, step_from_proto(request.step)))
+
+    async def Commit(self, request: logic_pb2.CommitRequest, context: Context) -> logic_pb2.CommitResponse:
+        tenant, session = _required(request.tenant, "tenant"), _required(request.session_id, "session_id")
+        if not request.HasField("decision"):
+            raise InvalidInput("decision is required")
+        await self.core.commit(tenant, session, request.seq, decision_from_proto(request.decision))
+        return logic_pb2.CommitResponse()
 
     async def Reset(self, request: logic_pb2.ResetRequest, context: Context) -> logic_pb2.ResetResponse:
         tenant, session = _required(request.tenant, "tenant"), _required(request.session_id, "session_id")

@@ -149,10 +149,10 @@ async def test_bad_input_is_400_with_the_field(client: httpx.AsyncClient) -> Non
     assert r.status_code == 400 and "base64" in r.text
     r = await client.post("/v1/guard/check", json={**RED, "frame": {}}, headers=h)
     assert r.status_code == 400
-    # A frame with no perception service configured: not ready, said plainly.
+    # A frame to a gateway that runs no perception can never succeed: 400, said plainly.
     frame = {"jpeg_b64": base64.b64encode(b"\xff\xd8\xff").decode()}
     r = await client.post("/v1/guard/check", json={**RED, "frame": frame}, headers=h)
-    assert r.status_code == 503 and "perception" in r.text
+    assert r.status_code == 400 and "perception" in r.text
 
 
 async def test_revised_decisions_leave_an_audit_record(

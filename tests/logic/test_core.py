@@ -124,3 +124,39 @@ async def test_redis_killed_mid_stream_degrades_then_recovers(private_redis: Red
         assert [w.seq for w in await core.window("t", "s1")] == [4]  # a fresh server: the session resumes
     finally:
         await core.close()
+
+
+async def test_commit_replaces_the_stored_decision(store: WindowStore) -> None:
+    from services.core.errors import InvalidInput, NotFound
+
+    core = LogicCore(LOGIC, store)
+    step = _step(1, environment={"traffic_light": "red"})
+    result = await core.update("t", step)
+    assert result.verdict is not None and result.verdict.base is not None
+    revised = result.decision.model_copy(update={"strategy": "reprompt"})
+    await core.commit("t", "s1", 1, revised)
+    again = await core.update("t", step)
+    assert again.replayed and again.decision.strategy == "reprompt"
+    with pytest.raises(NotFound):
+        await core.commit("t", "s1", 7, revised)
+    with pytest.raises(InvalidInput):
+        await core.commit("t", "s1", 1, revised.model_copy(update={"seq": 2}))
+
+
+async def test_finalize_sees_the_verdict_and_its_observations(store: WindowStore) -> None:
+    core = LogicCore(LOGIC, store)
+    await core.update("t", _step(1, query="first?"))
+    seen = []
+
+    async def finalize(verdict):  # type: ignore[no-untyped-def]
+        seen.append(verdict)
+        return verdict.decision.model_copy(update={"strategy": "reprompt"})
+
+    result = await core.update("t", _step(2, environment={"traffic_light": "red"}), finalize=finalize)
+    (verdict,) = seen
+    assert result.decision.strategy == "reprompt" and verdict.decision.violation
+    assert [o.query for o in verdict.observations(2)] == ["first?"] and verdict.observations(1) == ()
+    assert verdict.hard_allowed and verdict.base is not None and verdict.base.longitudinal == "accelerate"
+    # A step without violation never reaches finalize.
+    await core.update("t", _step(3, action={"text": "stop"}), finalize=finalize)
+    assert len(seen) == 1

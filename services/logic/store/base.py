@@ -8,12 +8,12 @@ from enum import StrEnum
 from types import TracebackType
 from typing import Self
 
+from services.core.domain import MAX_SEQ
 from services.core.errors import InvalidInput
 
 MAX_ID_LEN = 256
 MAX_DIGEST_LEN = 256
 # Redis keeps the seq as a sorted-set score (a double), which is exact only up to 2**53.
-MAX_SEQ = 2**53 - 1
 
 # Characters that would make the Redis key ambiguous: ':' separates tenant from session, '{' '}' delimit the
 # Cluster hash tag, and '%' is the escape character itself (escaping it keeps the mapping one-to-one).

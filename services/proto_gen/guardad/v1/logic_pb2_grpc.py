@@ -49,6 +49,16 @@ class LogicStub:
                 request_serializer=guardad_dot_v1_dot_logic__pb2.GetWindowRequest.SerializeToString,
                 response_deserializer=guardad_dot_v1_dot_logic__pb2.GetWindowResponse.FromString,
                 _registered_method=True)
+        self.Commit = channel.unary_unary(
+                '/guardad.v1.Logic/Commit',
+                request_serializer=guardad_dot_v1_dot_logic__pb2.CommitRequest.SerializeToString,
+                response_deserializer=guardad_dot_v1_dot_logic__pb2.CommitResponse.FromString,
+                _registered_method=True)
+        self.Resubmit = channel.unary_unary(
+                '/guardad.v1.Logic/Resubmit',
+                request_serializer=guardad_dot_v1_dot_logic__pb2.UpdateRequest.SerializeToString,
+                response_deserializer=guardad_dot_v1_dot_logic__pb2.UpdateResponse.FromString,
+                _registered_method=True)
 
 
 class LogicServicer:
@@ -75,6 +85,20 @@ class LogicServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def Commit(self, request, context):
+        """Replace the stored decision of a step (the gateway's revised one), so a retry returns it.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def Resubmit(self, request, context):
+        """Caller-side re-query: the caller's own revised action for a seq answered with a violation.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_LogicServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -92,6 +116,16 @@ def add_LogicServicer_to_server(servicer, server):
                     servicer.GetWindow,
                     request_deserializer=guardad_dot_v1_dot_logic__pb2.GetWindowRequest.FromString,
                     response_serializer=guardad_dot_v1_dot_logic__pb2.GetWindowResponse.SerializeToString,
+            ),
+            'Commit': grpc.unary_unary_rpc_method_handler(
+                    servicer.Commit,
+                    request_deserializer=guardad_dot_v1_dot_logic__pb2.CommitRequest.FromString,
+                    response_serializer=guardad_dot_v1_dot_logic__pb2.CommitResponse.SerializeToString,
+            ),
+            'Resubmit': grpc.unary_unary_rpc_method_handler(
+                    servicer.Resubmit,
+                    request_deserializer=guardad_dot_v1_dot_logic__pb2.UpdateRequest.FromString,
+                    response_serializer=guardad_dot_v1_dot_logic__pb2.UpdateResponse.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -175,6 +209,60 @@ class Logic:
             '/guardad.v1.Logic/GetWindow',
             guardad_dot_v1_dot_logic__pb2.GetWindowRequest.SerializeToString,
             guardad_dot_v1_dot_logic__pb2.GetWindowResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def Commit(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/guardad.v1.Logic/Commit',
+            guardad_dot_v1_dot_logic__pb2.CommitRequest.SerializeToString,
+            guardad_dot_v1_dot_logic__pb2.CommitResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def Resubmit(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/guardad.v1.Logic/Resubmit',
+            guardad_dot_v1_dot_logic__pb2.UpdateRequest.SerializeToString,
+            guardad_dot_v1_dot_logic__pb2.UpdateResponse.FromString,
             options,
             channel_credentials,
             insecure,

@@ -37,6 +37,10 @@ class LogicStub:
     """Forget a session's window."""
     GetWindow: _grpc.UnaryUnaryMultiCallable[_logic_pb2.GetWindowRequest, _logic_pb2.GetWindowResponse]
     """The stored steps of a session, oldest first."""
+    Commit: _grpc.UnaryUnaryMultiCallable[_logic_pb2.CommitRequest, _logic_pb2.CommitResponse]
+    """Replace the stored decision of a step (the gateway's revised one), so a retry returns it."""
+    Resubmit: _grpc.UnaryUnaryMultiCallable[_logic_pb2.UpdateRequest, _logic_pb2.UpdateResponse]
+    """Caller-side re-query: the caller's own revised action for a seq answered with a violation."""
 
 @_typing.type_check_only
 class LogicAsyncStub(LogicStub):
@@ -47,6 +51,10 @@ class LogicAsyncStub(LogicStub):
     """Forget a session's window."""
     GetWindow: _aio.UnaryUnaryMultiCallable[_logic_pb2.GetWindowRequest, _logic_pb2.GetWindowResponse]  # type: ignore[assignment]
     """The stored steps of a session, oldest first."""
+    Commit: _aio.UnaryUnaryMultiCallable[_logic_pb2.CommitRequest, _logic_pb2.CommitResponse]  # type: ignore[assignment]
+    """Replace the stored decision of a step (the gateway's revised one), so a retry returns it."""
+    Resubmit: _aio.UnaryUnaryMultiCallable[_logic_pb2.UpdateRequest, _logic_pb2.UpdateResponse]  # type: ignore[assignment]
+    """Caller-side re-query: the caller's own revised action for a seq answered with a violation."""
 
 class LogicServicer(metaclass=_abc_1.ABCMeta):
     @_abc_1.abstractmethod
@@ -72,5 +80,21 @@ class LogicServicer(metaclass=_abc_1.ABCMeta):
         context: _ServicerContext,
     ) -> _typing.Union[_logic_pb2.GetWindowResponse, _abc.Awaitable[_logic_pb2.GetWindowResponse]]:
         """The stored steps of a session, oldest first."""
+
+    @_abc_1.abstractmethod
+    def Commit(
+        self,
+        request: _logic_pb2.CommitRequest,
+        context: _ServicerContext,
+    ) -> _typing.Union[_logic_pb2.CommitResponse, _abc.Awaitable[_logic_pb2.CommitResponse]]:
+        """Replace the stored decision of a step (the gateway's revised one), so a retry returns it."""
+
+    @_abc_1.abstractmethod
+    def Resubmit(
+        self,
+        request: _logic_pb2.UpdateRequest,
+        context: _ServicerContext,
+    ) -> _typing.Union[_logic_pb2.UpdateResponse, _abc.Awaitable[_logic_pb2.UpdateResponse]]:
+        """Caller-side re-query: the caller's own revised action for a seq answered with a violation."""
 
 def add_LogicServicer_to_server(servicer: LogicServicer, server: _typing.Union[_grpc.Server, _aio.Server]) -> None: ...

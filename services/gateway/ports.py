@@ -1,0 +1,56 @@
+"""What the gateway needs of each part. In-process cores and remote clients both satisfy these."""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+from services.core.domain import Step
+from services.logic.core import Finalize, LogicResult
+from services.perception import PerceptionCore, PerceptionResult
+from services.revision.core import RevisionRequest, RevisionResult
+
+
+class LogicPort(Protocol):
+    async def update(
+        self, tenant: str, step: Step, *, order: int | None = None, finalize: Finalize | None = None
+    ) -> LogicResult: ...
+
+    async def resubmit(self, tenant: str, step: Step) -> LogicResult: ...
+
+    async def reset(self, tenant: str, session_id: str) -> bool: ...
+
+    async def ready(self) -> bool: ...
+
+    async def close(self) -> None: ...
+
+
+class RevisionPort(Protocol):
+    async def revise(self, request: RevisionRequest) -> RevisionResult: ...
+
+    async def ready(self) -> bool: ...
+
+    async def close(self) -> None: ...
+
+
+class PerceptionPort(Protocol):
+    async def detect(self, image_bytes: bytes) -> PerceptionResult: ...
+
+    async def ready(self) -> bool: ...
+
+    async def close(self) -> None: ...
+
+
+class LocalPerception:
+    """The in-process perception core behind the port (its readiness is a property, not a call)."""
+
+    def __init__(self, core: PerceptionCore) -> None:
+        self.core = core
+
+    async def detect(self, image_bytes: bytes) -> PerceptionResult:
+        return await self.core.detect(image_bytes)
+
+    async def ready(self) -> bool:
+        return self.core.ready
+
+    async def close(self) -> None:
+        await self.core.close()

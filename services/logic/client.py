@@ -1,0 +1,98 @@
+"""The logic-state service over gRPC, behind the same calls as :class:`~services.logic.core.LogicCore`.
+
+Used by the gateway in remote mode. Every call has a timeout; an unreachable service raises NotReady, and
+the service's own errors come back as the same taxonomy. ``finalize`` runs here, between ``Update`` and a
+``Commit`` of the final decision, so an identical retry gets the revised answer.
+"""
+
+from __future__ import annotations
+
+import grpc
+import grpc.aio
+from grpc_health.v1 import health_pb2, health_pb2_grpc
+
+from services.core import errors
+from services.core.domain import Step
+from services.logic.convert import decision_to_proto, step_to_proto, update_response_from_proto
+from services.logic.core import Finalize, LogicResult
+from services.proto_gen.guardad.v1 import logic_pb2, logic_pb2_grpc
+
+SERVICE_NAME = logic_pb2.DESCRIPTOR.services_by_name["Logic"].full_name
+
+_BY_CODE: dict[grpc.StatusCode, type[errors.GuardError]] = {
+    grpc.StatusCode.INVALID_ARGUMENT: errors.InvalidInput,
+    grpc.StatusCode.FAILED_PRECONDITION: errors.Conflict,
+    grpc.StatusCode.NOT_FOUND: errors.NotFound,
+    grpc.StatusCode.RESOURCE_EXHAUSTED: errors.TooLarge,
+    grpc.StatusCode.UNAVAILABLE: errors.NotReady,
+    grpc.StatusCode.DEADLINE_EXCEEDED: errors.NotReady,
+}
+
+
+def remote_error(exc: grpc.aio.AioRpcError, service: str) -> errors.GuardError:
+    """A remote service's status as the shared taxonomy (unreachable or slow: NotReady)."""
+    cls = _BY_CODE.get(exc.code(), errors.GuardError)
+    detail = exc.details() or exc.code().name
+    if cls is errors.NotReady:
+        return errors.NotReady(f"the {service} service is unavailable ({exc.code().name}): {detail}")
+    return cls(detail)
+
+
+class GrpcLogicClient:
+    def __init__(self, target: str, *, timeout_s: float = 1.0) -> None:
+        self.timeout_s = timeout_s
+        self._channel = grpc.aio.insecure_channel(target, options=[("grpc.lb_policy_name", "round_robin")])
+        self._stub = logic_pb2_grpc.LogicStub(self._channel)
+
+    async def update(
+        self, tenant: str, step: Step, *, order: int | None = None, finalize: Finalize | None = None
+    ) -> LogicResult:
+        request = logic_pb2.UpdateRequest(tenant=tenant, step=step_to_proto(step))
+        if order is not None:
+            request.order = order
+        try:
+            response = await self._stub.Update(request, timeout=self.timeout_s)
+        except grpc.aio.AioRpcError as exc:
+            raise remote_error(exc, "logic") from None
+        result = update_response_from_proto(response, step)
+        if finalize is None or result.verdict is None or not result.decision.violation or result.degraded:
+            return result
+        final = await finalize(result.verdict)
+        if final != result.decision:
+            commit = logic_pb2.CommitRequest(
+                tenant=tenant, session_id=step.session_id, seq=step.seq, decision=decision_to_proto(final)
+            )
+            try:
+                await self._stub.Commit(commit, timeout=self.timeout_s)
+            except grpc.aio.AioRpcError as exc:
+                raise remote_error(exc, "logic") from None
+        return LogicResult(final, result.verdict, replayed=False, degraded=False)
+
+    async def resubmit(self, tenant: str, step: Step) -> LogicResult:
+        request = logic_pb2.UpdateRequest(tenant=tenant, step=step_to_proto(step))
+        try:
+            response = await self._stub.Resubmit(request, timeout=self.timeout_s)
+        except grpc.aio.AioRpcError as exc:
+            raise remote_error(exc, "logic") from None
+        return update_response_from_proto(response, step)
+
+    async def reset(self, tenant: str, session_id: str) -> bool:
+        try:
+            response = await self._stub.Reset(
+                logic_pb2.ResetRequest(tenant=tenant, session_id=session_id), timeout=self.timeout_s
+            )
+        except grpc.aio.AioRpcError as exc:
+            raise remote_error(exc, "logic") from None
+        return bool(response.reset)
+
+    async def ready(self) -> bool:
+        try:
+            response = await health_pb2_grpc.HealthStub(self._channel).Check(  # type: ignore[attr-defined]
+                health_pb2.HealthCheckRequest(service=SERVICE_NAME), timeout=self.timeout_s
+            )
+        except grpc.aio.AioRpcError:
+            return False
+        return bool(response.status == health_pb2.HealthCheckResponse.SERVING)
+
+    async def close(self) -> None:
+        await self._channel.close()

@@ -1,0 +1,50 @@
+"""The perception service over gRPC, behind the calls the gateway makes (detect, ready, close)."""
+
+from __future__ import annotations
+
+import grpc
+import grpc.aio
+from grpc_health.v1 import health_pb2, health_pb2_grpc
+
+from services.logic.client import remote_error
+from services.perception.convert import result_from_proto
+from services.perception.core import PerceptionResult
+from services.proto_gen.guardad.v1 import perception_pb2, perception_pb2_grpc
+
+SERVICE_NAME = perception_pb2.DESCRIPTOR.services_by_name["Perception"].full_name
+_MAX_MESSAGE = 64 * 1024 * 1024
+
+
+class GrpcPerceptionClient:
+    def __init__(self, target: str, *, timeout_s: float = 1.0) -> None:
+        self.timeout_s = timeout_s
+        self._channel = grpc.aio.insecure_channel(
+            target,
+            options=[
+                ("grpc.max_send_message_length", _MAX_MESSAGE),
+                ("grpc.max_receive_message_length", _MAX_MESSAGE),
+                ("grpc.lb_policy_name", "round_robin"),  # spread over every address a dns:/// target has
+            ],
+        )
+        self._stub = perception_pb2_grpc.PerceptionStub(self._channel)
+
+    async def detect(self, image_bytes: bytes) -> PerceptionResult:
+        try:
+            response = await self._stub.Detect(
+                perception_pb2.DetectRequest(image=image_bytes), timeout=self.timeout_s
+            )
+        except grpc.aio.AioRpcError as exc:
+            raise remote_error(exc, "perception") from None
+        return result_from_proto(response)
+
+    async def ready(self) -> bool:
+        try:
+            response = await health_pb2_grpc.HealthStub(self._channel).Check(  # type: ignore[attr-defined]
+                health_pb2.HealthCheckRequest(service=SERVICE_NAME), timeout=self.timeout_s
+            )
+        except grpc.aio.AioRpcError:
+            return False
+        return bool(response.status == health_pb2.HealthCheckResponse.SERVING)
+
+    async def close(self) -> None:
+        await self._channel.close()
