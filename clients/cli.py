@@ -1,11 +1,12 @@
-"""The ``guardad`` command line."""
+"""The ``guardad`` command line: serve, check, replay (in process or against a server), eval."""
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import base64
 import sys
-from collections.abc import Sequence
+from collections.abc import Awaitable, Callable, Sequence
 from pathlib import Path
 from typing import TextIO
 
@@ -15,10 +16,13 @@ from pydantic import ValidationError
 from services.core.errors import GuardError
 from services.gateway.auth import DEFAULT_TENANT
 from services.gateway.core import GatewayCore
-from services.gateway.schema import CheckRequest
+from services.gateway.schema import CheckRequest, CheckResponse
 from services.gateway.settings import GatewaySettings
 from services.logic.core import LogicCore
 from services.logic.settings import LogicSettings
+
+# One step in, its decision out: the in-process gateway or a server through the client.
+Decide = Callable[[CheckRequest], Awaitable[CheckResponse]]
 
 
 def _validation_message(exc: ValidationError) -> str:
@@ -29,20 +33,32 @@ def _validation_message(exc: ValidationError) -> str:
     return "; ".join(parts)
 
 
+def in_process(guard: GatewayCore) -> Decide:
+    async def decide(request: CheckRequest) -> CheckResponse:
+        return await guard.check(DEFAULT_TENANT, request.as_input(guard.settings.max_frame_b64_bytes))
+
+    return decide
+
+
 def replay(lines: TextIO, out: TextIO, guard: GatewayCore) -> int:
-    """Decide every step of a JSONL stream; one decision or error object per non-empty input line."""
-    return asyncio.run(_replay(lines, out, guard))
+    """Decide every step of a JSONL stream in process; one decision or error object per non-empty line."""
+
+    async def run() -> int:
+        try:
+            return await replay_with(lines, out, in_process(guard))
+        finally:
+            await guard.close()
+
+    return asyncio.run(run())
 
 
-async def _replay(lines: TextIO, out: TextIO, guard: GatewayCore) -> int:
+async def replay_with(lines: TextIO, out: TextIO, decide: Decide) -> int:
     failures = 0
     for lineno, raw in enumerate(lines, start=1):
         if not raw.strip():
             continue
         try:
-            request = CheckRequest.model_validate_json(raw)
-            checked = await guard.check(DEFAULT_TENANT, request.as_input(guard.settings.max_frame_b64_bytes))
-            result = checked.model_dump(mode="json")
+            result = (await decide(CheckRequest.model_validate_json(raw))).model_dump(mode="json")
         except ValidationError as exc:
             result = {"line": lineno, "error": "invalid step", "detail": _validation_message(exc)}
         except GuardError as exc:
@@ -50,8 +66,39 @@ async def _replay(lines: TextIO, out: TextIO, guard: GatewayCore) -> int:
         if "error" in result:
             failures += 1
         out.write(orjson.dumps(result).decode() + "\n")
-    await guard.close()
     return 1 if failures else 0
+
+
+def _local_guard(rules: Path | None, order: int | None) -> GatewayCore:
+    """In process, with in-memory session state whatever the environment says, auth off."""
+    settings = LogicSettings()
+    updates = {"rules_path": rules, "order": order, "store": "memory"}
+    settings = LogicSettings.model_validate(
+        {**settings.model_dump(), **{k: v for k, v in updates.items() if v is not None}}
+    )
+    return GatewayCore(LogicCore.from_settings(settings), settings=GatewaySettings(auth_disabled=True))
+
+
+async def _remote(args: argparse.Namespace, work: Callable[[Decide], Awaitable[int]]) -> int:
+    from clients.python import AsyncGuardClient
+
+    transport = "grpc" if args.grpc else "rest"
+    async with AsyncGuardClient(
+        args.url or "http://127.0.0.1:8080",
+        api_key=args.api_key,
+        transport=transport,
+        grpc_target=args.grpc or "127.0.0.1:50051",
+        timeout_s=args.timeout,
+    ) as client:
+
+        async def decide(request: CheckRequest) -> CheckResponse:
+            frame = request.frame.decode(1 << 62) if request.frame is not None else None
+            fmt = "png" if request.frame is not None and request.frame.png_b64 is not None else "jpeg"
+            return await client.check(
+                request.as_step(), frame=frame, frame_format=fmt, options=request.options
+            )
+
+        return await work(decide)
 
 
 def _serve(service: str, host: str | None, port: int | None) -> int:
@@ -76,7 +123,7 @@ def _serve(service: str, host: str | None, port: int | None) -> int:
             from services.revision.server import serve as serve_revision
 
             asyncio.run(serve_revision(server))
-        else:
+        else:  # gateway / all: the gateway, with every part in process unless a *_TARGET names a remote one
             from services.gateway.app import serve as serve_gateway
 
             asyncio.run(serve_gateway(server))
@@ -88,45 +135,96 @@ def _serve(service: str, host: str | None, port: int | None) -> int:
     return 0
 
 
+def _add_remote_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--url", help="a guard server's REST base URL (default: decide in process)")
+    p.add_argument("--grpc", metavar="HOST:PORT", help="a guard server's gRPC address (instead of --url)")
+    p.add_argument("--api-key", help="API key for the server (Authorization: Bearer)")
+    p.add_argument("--timeout", type=float, default=5.0, help="seconds per request to a server")
+
+
+def _check(args: argparse.Namespace) -> int:
+    try:
+        raw = sys.stdin.read() if args.step == "-" else Path(args.step).read_text(encoding="utf-8")
+        body = orjson.loads(raw)
+        if args.frame is not None and isinstance(body, dict):
+            key = "png_b64" if args.frame.lower().endswith(".png") else "jpeg_b64"
+            body["frame"] = {key: base64.b64encode(Path(args.frame).read_bytes()).decode()}
+        request = CheckRequest.model_validate(body)
+    except orjson.JSONDecodeError as exc:
+        print(f"guardad: the step is not JSON: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"guardad: cannot read {exc.filename}: {exc.strerror}", file=sys.stderr)
+        return 2
+    except ValidationError as exc:
+        print(f"guardad: invalid step: {_validation_message(exc)}", file=sys.stderr)
+        return 2
+
+    async def work(decide: Decide) -> int:
+        try:
+            decision = await decide(request)
+        except GuardError as exc:
+            print(f"guardad: {type(exc).__name__}: {exc.message}", file=sys.stderr)
+            return 1
+        print(orjson.dumps(decision.model_dump(mode="json"), option=orjson.OPT_INDENT_2).decode())
+        return 0
+
+    if args.url or args.grpc:
+        return asyncio.run(_remote(args, work))
+    guard = _local_guard(None, None)
+
+    async def local() -> int:
+        try:
+            return await work(in_process(guard))
+        finally:
+            await guard.close()
+
+    return asyncio.run(local())
+
+
+def _replay(args: argparse.Namespace) -> int:
+    def run(fh: TextIO) -> int:
+        if args.url or args.grpc:
+            return asyncio.run(_remote(args, lambda decide: replay_with(fh, sys.stdout, decide)))
+        return replay(fh, sys.stdout, _local_guard(args.rules, args.order))
+
+    try:
+        if args.file == "-":
+            return run(sys.stdin)
+        with open(args.file, encoding="utf-8") as fh:
+            return run(fh)
+    except OSError as exc:
+        print(f"guardad: cannot read {args.file}: {exc.strerror}", file=sys.stderr)
+        return 2
+    except (GuardError, ValidationError) as exc:
+        print(f"guardad: {exc}", file=sys.stderr)
+        return 2
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="guardad", description="GuardAD safety guard for driving MLLMs.")
     sub = parser.add_subparsers(dest="command", required=True)
-    rp = sub.add_parser("replay", help="decide the steps of a JSONL file (in process, in-memory sessions)")
+    rp = sub.add_parser("replay", help="decide the steps of a JSONL file, in process or against a server")
     rp.add_argument("file", help="JSONL file of steps, '-' for standard input")
-    rp.add_argument("--rules", type=Path, help="rule file (default: the shipped rule set)")
-    rp.add_argument("-n", "--order", type=int, help="order n of the Markov logic (default 4)")
+    rp.add_argument("--rules", type=Path, help="rule file, in process (default: the shipped rule set)")
+    rp.add_argument("-n", "--order", type=int, help="order n of the Markov logic, in process (default 4)")
+    _add_remote_options(rp)
+    ck = sub.add_parser("check", help="decide one step (a JSON file or '-'), in process or against a server")
+    ck.add_argument("step", help="JSON file of one step, '-' for standard input")
+    ck.add_argument("--frame", help="a JPEG or PNG frame to send with the step")
+    _add_remote_options(ck)
     sv = sub.add_parser("serve", help="run a server: the embedded guard (default) or one service alone")
     sv.add_argument(
-        "service", nargs="?", default="gateway", choices=["gateway", "logic", "perception", "revision"]
+        "service", nargs="?", default="gateway", choices=["gateway", "all", "logic", "perception", "revision"]
     )
     sv.add_argument("--host", help="interface to bind (default GUARDAD_HOST or 127.0.0.1)")
     sv.add_argument("--port", type=int, help="port (default GUARDAD_PORT or 8080)")
     args = parser.parse_args(argv)
     if args.command == "serve":
         return _serve(args.service, args.host, args.port)
-    if args.command == "replay":
-        try:
-            settings = LogicSettings()
-            # Replay is in process with in-memory session state, whatever the environment says.
-            updates = {"rules_path": args.rules, "order": args.order, "store": "memory"}
-            settings = LogicSettings.model_validate(
-                {**settings.model_dump(), **{k: v for k, v in updates.items() if v is not None}}
-            )
-            guard = GatewayCore(
-                LogicCore.from_settings(settings), settings=GatewaySettings(auth_disabled=True)
-            )
-        except (GuardError, ValidationError) as exc:
-            print(f"guardad: {exc}", file=sys.stderr)
-            return 2
-        if args.file == "-":
-            return replay(sys.stdin, sys.stdout, guard)
-        try:
-            with open(args.file, encoding="utf-8") as fh:
-                return replay(fh, sys.stdout, guard)
-        except OSError as exc:
-            print(f"guardad: cannot read {args.file}: {exc.strerror}", file=sys.stderr)
-            return 2
-    return 2
+    if args.command == "check":
+        return _check(args)
+    return _replay(args)
 
 
 if __name__ == "__main__":

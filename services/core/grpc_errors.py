@@ -103,6 +103,7 @@ def build_grpc_server(
     ready: Callable[[], Awaitable[bool]],
     *,
     max_message_bytes: int = 64 * 1024 * 1024,
+    interceptors: Sequence[grpc.aio.ServerInterceptor] = (),
 ) -> tuple[grpc.aio.Server, int]:
     """A grpc.aio server (not started) with the error interceptor, health and reflection, bound to
     ``address``; returns it with the bound port (useful with port 0). ``register`` adds the servicers,
@@ -110,7 +111,7 @@ def build_grpc_server(
     # gRPC's 4 MiB default would refuse frames and batches the services' own limits accept; those limits
     # (bytes, pixels, batch size) answer first, with their reasons.
     server = grpc.aio.server(
-        interceptors=[ErrorInterceptor()],
+        interceptors=[*interceptors, ErrorInterceptor()],  # outer ones see the mapped status
         options=[
             ("grpc.max_receive_message_length", max_message_bytes),
             ("grpc.max_send_message_length", max_message_bytes),

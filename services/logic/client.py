@@ -7,6 +7,10 @@ the service's own errors come back as the same taxonomy. ``finalize`` runs here,
 
 from __future__ import annotations
 
+import time
+from collections.abc import Awaitable, Callable
+from typing import TypeVar
+
 import grpc
 import grpc.aio
 from grpc_health.v1 import health_pb2, health_pb2_grpc
@@ -17,6 +21,7 @@ from services.logic.convert import decision_to_proto, step_to_proto, update_resp
 from services.logic.core import Finalize, LogicResult
 from services.proto_gen.guardad.v1 import logic_pb2, logic_pb2_grpc
 
+T = TypeVar("T")
 SERVICE_NAME = logic_pb2.DESCRIPTOR.services_by_name["Logic"].full_name
 
 _BY_CODE: dict[grpc.StatusCode, type[errors.GuardError]] = {
@@ -38,6 +43,22 @@ def remote_error(exc: grpc.aio.AioRpcError, service: str) -> errors.GuardError:
     return cls(detail)
 
 
+async def call_with_retry(call: Callable[[float], Awaitable[T]], timeout_s: float, service: str) -> T:
+    """One call, retried once on UNAVAILABLE while at least half of the time budget is left (the calls are
+    idempotent: an identical retry of a step returns the stored decision). Never longer than ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    try:
+        return await call(timeout_s)
+    except grpc.aio.AioRpcError as exc:
+        left = deadline - time.monotonic()
+        if exc.code() is not grpc.StatusCode.UNAVAILABLE or left < timeout_s / 2:
+            raise remote_error(exc, service) from None
+    try:
+        return await call(deadline - time.monotonic())
+    except grpc.aio.AioRpcError as exc:
+        raise remote_error(exc, service) from None
+
+
 class GrpcLogicClient:
     def __init__(self, target: str, *, timeout_s: float = 1.0) -> None:
         self.timeout_s = timeout_s
@@ -50,10 +71,9 @@ class GrpcLogicClient:
         request = logic_pb2.UpdateRequest(tenant=tenant, step=step_to_proto(step))
         if order is not None:
             request.order = order
-        try:
-            response = await self._stub.Update(request, timeout=self.timeout_s)
-        except grpc.aio.AioRpcError as exc:
-            raise remote_error(exc, "logic") from None
+        response = await call_with_retry(
+            lambda t: self._stub.Update(request, timeout=t), self.timeout_s, "logic"
+        )
         result = update_response_from_proto(response, step)
         if finalize is None or result.verdict is None or not result.decision.violation or result.degraded:
             return result

@@ -6,7 +6,7 @@ import grpc
 import grpc.aio
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
-from services.logic.client import remote_error
+from services.logic.client import call_with_retry
 from services.perception.convert import result_from_proto
 from services.perception.core import PerceptionResult
 from services.proto_gen.guardad.v1 import perception_pb2, perception_pb2_grpc
@@ -29,12 +29,10 @@ class GrpcPerceptionClient:
         self._stub = perception_pb2_grpc.PerceptionStub(self._channel)
 
     async def detect(self, image_bytes: bytes) -> PerceptionResult:
-        try:
-            response = await self._stub.Detect(
-                perception_pb2.DetectRequest(image=image_bytes), timeout=self.timeout_s
-            )
-        except grpc.aio.AioRpcError as exc:
-            raise remote_error(exc, "perception") from None
+        request = perception_pb2.DetectRequest(image=image_bytes)
+        response = await call_with_retry(
+            lambda t: self._stub.Detect(request, timeout=t), self.timeout_s, "perception"
+        )
         return result_from_proto(response)
 
     async def ready(self) -> bool:
