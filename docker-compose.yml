@@ -119,6 +119,9 @@ services:
       GUARDAD_GATEWAY_PERCEPTION_TARGET: perception:50051
       GUARDAD_GATEWAY_REVISION_TARGET: revision:50051
       GUARDAD_GATEWAY_REMOTE_TIMEOUT_S: "1.0"
+      # The decision inspector's history, shared by every gateway replica.
+      GUARDAD_GATEWAY_HISTORY_STORE: redis
+      GUARDAD_GATEWAY_HISTORY_REDIS_URL: redis://redis:6379/0
       # Auth is on: without keys every request is refused. Set keys ('key1=tenant1,key2=tenant2') in the
       # shell or in .env; GUARDAD_GATEWAY_AUTH_DISABLED=true only for local experiments.
       GUARDAD_GATEWAY_API_KEYS: ${GUARDAD_GATEWAY_API_KEYS:-}

@@ -64,6 +64,11 @@ spec:
             # Per call to logic / perception; revision is bounded by its own deadline.
             - name: GUARDAD_GATEWAY_REMOTE_TIMEOUT_S
               value: "1.0"
+            # The decision inspector's history, shared by every gateway replica.
+            - name: GUARDAD_GATEWAY_HISTORY_STORE
+              value: redis
+            - name: GUARDAD_GATEWAY_HISTORY_REDIS_URL
+              value: redis://redis:6379/0
             - name: GUARDAD_GATEWAY_API_KEYS_FILE
               value: /etc/guardad/keys/api-keys
           ports:

@@ -12,6 +12,7 @@ from services.core.server import serve_rest_and_grpc
 from services.core.settings import ServerSettings
 from services.gateway.core import GatewayCore
 from services.gateway.grpc_service import create_grpc_server
+from services.gateway.inspector import Inspector
 from services.gateway.metrics import GatewayMetrics
 from services.gateway.ports import LocalPerception, LogicPort, PerceptionPort, RevisionPort
 from services.gateway.rest import create_app
@@ -67,13 +68,16 @@ async def build_gateway(
                 "with detections only)"
             ) from exc
         perception_port = LocalPerception(perception_core)
+    metrics = GatewayMetrics(registry)
     return GatewayCore(
         logic_port,
         revision=revision_port,
         perception=perception_port,
         settings=gateway,
-        metrics=GatewayMetrics(registry),
+        metrics=metrics,
         observations=logic.observations,
+        # Recent decisions in Redis when the logic keeps its windows there (history_store 'auto').
+        inspector=Inspector.from_settings(gateway, metrics, logic),
     )
 
 

@@ -16,12 +16,14 @@ from collections.abc import Sequence
 from services.core.domain import Decision, Environment, Step
 from services.core.errors import GuardError, InvalidInput, TooLarge
 from services.gateway.auth import ApiKeyAuth
+from services.gateway.inspector import Inspector
 from services.gateway.metrics import GatewayMetrics
 from services.gateway.ports import LogicPort, PerceptionPort, RevisionPort
 from services.gateway.ratelimit import TenantRateLimiter
 from services.gateway.schema import BatchItem, CheckInput, CheckOptions, CheckResponse
 from services.gateway.settings import GatewaySettings
 from services.logic.core import Verdict
+from services.perception import PerceptionResult
 from services.revision.core import RevisionRequest
 from services.revision.fallback import decided
 
@@ -41,6 +43,7 @@ class GatewayCore:
         metrics: GatewayMetrics | None = None,
         auth: ApiKeyAuth | None = None,
         observations: int = 2,
+        inspector: Inspector | None = None,
     ) -> None:
         self.logic = logic
         self.observations = observations  # k: the model's last k observations on a re-query
@@ -50,6 +53,10 @@ class GatewayCore:
         self.metrics = metrics or GatewayMetrics()
         self.auth = auth or ApiKeyAuth.from_settings(self.settings)
         self.limiter = TenantRateLimiter(self.settings.rate_limit_rps, self.settings.rate_limit_burst)
+        # The decision inspector (recent decisions, frames, live events); None when history_store is 'off'.
+        self.inspector = (
+            inspector if inspector is not None else Inspector.from_settings(self.settings, self.metrics)
+        )
 
     def authenticate(self, authorization: str | None) -> str:
         """The tenant of a request, from its ``Authorization`` header or gRPC metadata."""
@@ -64,8 +71,10 @@ class GatewayCore:
         started = time.perf_counter()
         step = request.step
         latency: dict[str, float] = {}
+        seen: PerceptionResult | None = None
+        fallback: list[str] = []  # the revision's fallback reason, for the inspector
         if request.frame is not None and not step.entities:
-            step = await self._perceive(step, request.frame, latency)
+            step, seen = await self._perceive(step, request.frame, latency)
         options = request.options
         if options.resubmit:
             result = await self.logic.resubmit(tenant, step)
@@ -77,7 +86,7 @@ class GatewayCore:
                 latency["logic"] = _ms(logic_started)
                 if self.revision is None:
                     return verdict.decision
-                return await self._revise(verdict, options, latency)
+                return await self._revise(verdict, options, latency, fallback)
 
             result = await self.logic.update(tenant, step, order=options.n, finalize=finalize)
             decision = result.decision
@@ -89,7 +98,18 @@ class GatewayCore:
         self._count(decision, latency)
         if decision.revised:
             self._audit(tenant, trace_id, decision)
-        return CheckResponse(**decision.model_dump(), trace_id=trace_id)
+        response = CheckResponse(**decision.model_dump(), trace_id=trace_id)
+        if self.inspector is not None:  # after the decision is made; never raises
+            await self.inspector.record(
+                tenant,
+                step,
+                response,
+                frame=request.frame,
+                perception=seen,
+                fallback_reason=fallback[0] if fallback else None,
+                resubmit=options.resubmit,
+            )
+        return response
 
     async def check_batch(self, tenant: str, requests: Sequence[CheckInput]) -> list[BatchItem]:
         """Each step in order (steps of one session must be in seq order); one step's error is its own."""
@@ -108,7 +128,11 @@ class GatewayCore:
         return items
 
     async def reset(self, tenant: str, session_id: str) -> bool:
-        return await self.logic.reset(tenant, session_id)
+        """Forget the session's window, and its history in the inspector."""
+        reset = await self.logic.reset(tenant, session_id)
+        if self.inspector is not None:
+            await self.inspector.forget(tenant, session_id)
+        return reset
 
     async def ready(self) -> bool:
         """Ready when the session store answers and every configured part is ready."""
@@ -119,6 +143,8 @@ class GatewayCore:
         return self.perception is None or await self.perception.ready()
 
     async def close(self) -> None:
+        if self.inspector is not None:
+            await self.inspector.close()
         await self.logic.close()
         if self.revision is not None:
             await self.revision.close()
@@ -126,7 +152,9 @@ class GatewayCore:
             await self.perception.close()
 
     # --- stages --------------------------------------------------------------------------------------------
-    async def _perceive(self, step: Step, image: bytes, latency: dict[str, float]) -> Step:
+    async def _perceive(
+        self, step: Step, image: bytes, latency: dict[str, float]
+    ) -> tuple[Step, PerceptionResult]:
         if self.perception is None:
             raise InvalidInput("this gateway runs no perception: send the step's entities instead of a frame")
         started = time.perf_counter()
@@ -139,9 +167,11 @@ class GatewayCore:
             else seen.environment.traffic_light,
             signs=tuple(dict.fromkeys((*env.signs, *seen.environment.signs))),
         )
-        return step.model_copy(update={"entities": seen.entities, "environment": merged})
+        return step.model_copy(update={"entities": seen.entities, "environment": merged}), seen
 
-    async def _revise(self, verdict: Verdict, options: CheckOptions, latency: dict[str, float]) -> Decision:
+    async def _revise(
+        self, verdict: Verdict, options: CheckOptions, latency: dict[str, float], fallback: list[str]
+    ) -> Decision:
         assert self.revision is not None
         decision = verdict.decision
         base = verdict.base
@@ -161,6 +191,7 @@ class GatewayCore:
         latency["revision"] = _ms(started)
         if result.fallback_reason is not None:
             self.metrics.fallbacks.labels(result.fallback_reason).inc()
+            fallback.append(result.fallback_reason)
         return decision.model_copy(
             update={
                 "action": decided(result.action),

@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
-from typing import TYPE_CHECKING, TypeVar
+from typing import TYPE_CHECKING
 
 import grpc.aio
 
 from services.core.errors import GuardError, InvalidInput
 from services.core.grpc_errors import build_grpc_server, status_code
 from services.gateway.core import GatewayCore
+from services.gateway.metrics import GatewayMetrics
 from services.gateway.schema import CheckInput, CheckOptions, CheckResponse
 from services.logic.convert import decision_to_proto, step_from_proto
 from services.proto_gen.guardad.v1 import gateway_pb2, gateway_pb2_grpc
@@ -23,9 +24,7 @@ from services.proto_gen.guardad.v1 import gateway_pb2, gateway_pb2_grpc
 SERVICE_NAME = gateway_pb2.DESCRIPTOR.services_by_name["Guard"].full_name
 
 if TYPE_CHECKING:
-    from services.core.grpc_errors import Context
-
-T = TypeVar("T")
+    from services.core.grpc_errors import Context, Handler
 
 
 def _authorization(context: Context) -> str | None:
@@ -66,57 +65,34 @@ class GuardServicer(gateway_pb2_grpc.GuardServicer):
     def __init__(self, core: GatewayCore) -> None:
         self.core = core
 
-    async def _timed(self, method: str, call: Callable[[], Awaitable[T]]) -> T:
-        started = time.perf_counter()
-        status = "OK"
-        try:
-            return await call()
-        except GuardError as exc:
-            status = status_code(exc).name
-            raise
-        except Exception:
-            status = "INTERNAL"
-            raise
-        finally:
-            self.core.metrics.requests.labels("grpc", method, status).observe(time.perf_counter() - started)
-
     async def Check(self, request: gateway_pb2.CheckRequest, context: Context) -> gateway_pb2.CheckResponse:
-        async def call() -> gateway_pb2.CheckResponse:
-            tenant = self.core.authenticate(_authorization(context))
-            return response_to_proto(await self.core.check(tenant, input_from_proto(request)))
-
-        return await self._timed("Check", call)
+        tenant = self.core.authenticate(_authorization(context))
+        return response_to_proto(await self.core.check(tenant, input_from_proto(request)))
 
     async def CheckBatch(
         self, request: gateway_pb2.CheckBatchRequest, context: Context
     ) -> gateway_pb2.CheckBatchResponse:
-        async def call() -> gateway_pb2.CheckBatchResponse:
-            tenant = self.core.authenticate(_authorization(context))
-            inputs = [input_from_proto(r, where=f"steps[{i}].step") for i, r in enumerate(request.steps)]
-            items = await self.core.check_batch(tenant, inputs)
-            return gateway_pb2.CheckBatchResponse(
-                results=[
-                    gateway_pb2.BatchItem(response=response_to_proto(item.decision))
-                    if item.decision is not None
-                    else gateway_pb2.BatchItem(
-                        error=item.error or "", status=item.status, detail=item.detail or ""
-                    )
-                    for item in items
-                ]
-            )
-
-        return await self._timed("CheckBatch", call)
+        tenant = self.core.authenticate(_authorization(context))
+        inputs = [input_from_proto(r, where=f"steps[{i}].step") for i, r in enumerate(request.steps)]
+        items = await self.core.check_batch(tenant, inputs)
+        return gateway_pb2.CheckBatchResponse(
+            results=[
+                gateway_pb2.BatchItem(response=response_to_proto(item.decision))
+                if item.decision is not None
+                else gateway_pb2.BatchItem(
+                    error=item.error or "", status=item.status, detail=item.detail or ""
+                )
+                for item in items
+            ]
+        )
 
     async def ResetSession(
         self, request: gateway_pb2.ResetSessionRequest, context: Context
     ) -> gateway_pb2.ResetSessionResponse:
-        async def call() -> gateway_pb2.ResetSessionResponse:
-            tenant = self.core.authenticate(_authorization(context))
-            if not request.session_id:
-                raise InvalidInput("session_id is required")
-            return gateway_pb2.ResetSessionResponse(reset=await self.core.reset(tenant, request.session_id))
-
-        return await self._timed("ResetSession", call)
+        tenant = self.core.authenticate(_authorization(context))
+        if not request.session_id:
+            raise InvalidInput("session_id is required")
+        return gateway_pb2.ResetSessionResponse(reset=await self.core.reset(tenant, request.session_id))
 
     async def StreamSession(
         self, request_iterator: AsyncIterator[gateway_pb2.CheckRequest], context: Context
@@ -142,4 +118,46 @@ def create_grpc_server(core: GatewayCore, address: str) -> tuple[grpc.aio.Server
     def register(server: grpc.aio.Server) -> None:
         gateway_pb2_grpc.add_GuardServicer_to_server(GuardServicer(core), server)
 
-    return build_grpc_server(address, register, [SERVICE_NAME], core.ready)
+    return build_grpc_server(
+        address, register, [SERVICE_NAME], core.ready, interceptors=[RequestMetricsInterceptor(core.metrics)]
+    )
+
+
+class RequestMetricsInterceptor(grpc.aio.ServerInterceptor):
+    """Latency of every unary gRPC call by method and final status (the twin of the REST middleware).
+    Streams count each step inside the servicer, since a stream's lifetime is not a request's latency."""
+
+    def __init__(self, metrics: GatewayMetrics) -> None:
+        self.metrics = metrics
+
+    async def intercept_service(
+        self,
+        continuation: Callable[[grpc.HandlerCallDetails], Awaitable[Handler | None]],
+        handler_call_details: grpc.HandlerCallDetails,
+    ) -> Handler | None:
+        handler = await continuation(handler_call_details)
+        if handler is None or handler.unary_unary is None:
+            return handler
+        method = handler_call_details.method.rsplit("/", 1)[-1]
+        inner: Callable[..., Awaitable[object]] = handler.unary_unary  # an aio handler: a coroutine function
+        requests = self.metrics.requests
+
+        async def timed(request: object, context: Context) -> object:
+            started = time.perf_counter()
+            status = "OK"
+            try:
+                return await inner(request, context)
+            except grpc.aio.AbortError:
+                code = context.code()
+                status = code.name if isinstance(code, grpc.StatusCode) else "ABORTED"
+                raise
+            except GuardError as exc:
+                status = status_code(exc).name
+                raise
+            except Exception:
+                status = "INTERNAL"
+                raise
+            finally:
+                requests.labels("grpc", method, status).observe(time.perf_counter() - started)
+
+        return handler._replace(unary_unary=timed)  # type: ignore[attr-defined,no-any-return]  # a namedtuple

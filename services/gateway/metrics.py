@@ -47,3 +47,9 @@ class GatewayMetrics:
         self.errors = Counter(
             "guardad_errors", "Requests that failed, by error class.", ["error"], registry=reg
         )
+        self.inspector_failures = Counter(
+            "guardad_inspector_failures",
+            "Decisions the inspector could not record (error, queue_full); the checks were answered.",
+            ["reason"],
+            registry=reg,
+        )

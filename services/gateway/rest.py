@@ -12,6 +12,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from services.core.rest import BodySizeLimit, add_health_routes, error_responses, install_error_handlers
 from services.core.settings import ServerSettings
 from services.gateway.core import GatewayCore
+from services.gateway.inspector_rest import add_inspector_routes
 from services.gateway.metrics import GatewayMetrics
 from services.gateway.schema import BatchRequest, BatchResponse, CheckRequest, CheckResponse
 
@@ -63,6 +64,7 @@ def create_app(settings: ServerSettings, core: GatewayCore) -> FastAPI:
         tenant = core.authenticate(authorization)
         return {"reset": await core.reset(tenant, session_id)}
 
+    add_inspector_routes(app, core)
     app.add_middleware(BodySizeLimit, limit=settings.max_body_bytes)
     app.add_middleware(RequestMetrics, metrics=core.metrics)
     return app

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -50,3 +51,40 @@ class GatewaySettings(BaseSettings):
 
     max_frame_b64_bytes: int = Field(default=12 * 1024 * 1024, ge=1)
     """Largest base64 frame string accepted, checked before decoding (413 beyond)."""
+
+    history_store: Literal["auto", "memory", "redis", "off"] = "auto"
+    """Where the decision inspector keeps recent decisions and frames: 'auto' (Redis when the logic's
+    GUARDAD_LOGIC_STORE is redis, else memory), 'memory' (this process), 'redis' (shared by replicas; needed
+    for the inspector to see every replica's decisions) or 'off' (no inspector)."""
+
+    history_redis_url: str = ""
+    """Redis for the inspector's history; empty: the logic's GUARDAD_LOGIC_REDIS_URL."""
+
+    history_redis_prefix: str = ""
+    """Key prefix of the inspector's Redis keys; empty: the logic's GUARDAD_LOGIC_REDIS_PREFIX."""
+
+    history_redis_timeout_s: float = Field(default=0.5, gt=0.0)
+    """Bound on each inspector Redis call (recording runs in the background, off the check path)."""
+
+    history_max_decisions: int = Field(default=200, ge=1, le=100_000)
+    """Recent decisions kept per session (older ones are dropped)."""
+
+    history_max_frames: int = Field(default=5, ge=1, le=1000)
+    """Recent frames kept per session, each with its perception result (boxes, classes, regions, lights)."""
+
+    history_max_frame_bytes: int = Field(default=2 * 1024 * 1024, ge=1)
+    """Largest frame image kept; a larger one keeps only its overlay data."""
+
+    history_max_sessions: int = Field(default=1000, ge=1)
+    """Sessions per tenant in the inspector's index; the least recently active one beyond is forgotten."""
+
+    history_ttl_s: float | None = Field(default=None, gt=0.0)
+    """Idle time after which a session's history expires (refreshed by each decision); default: the
+    logic's GUARDAD_LOGIC_SESSION_TTL_S, so the history expires with the session."""
+
+    history_queue_size: int = Field(default=1024, ge=1)
+    """Decisions waiting to be written to a Redis history; beyond, a decision is not recorded (counted in
+    guardad_inspector_failures_total{reason="queue_full"}), the check is unaffected."""
+
+    history_subscriber_queue: int = Field(default=64, ge=1)
+    """Live events buffered per event-stream subscriber; a slow one loses the oldest and is told to reload."""

@@ -101,6 +101,28 @@ async def test_stream_answers_in_order_and_ends_on_the_first_error(channel: grpc
     assert seen == [5] and info.value.code() == grpc.StatusCode.FAILED_PRECONDITION
 
 
+async def test_calls_are_measured_by_method_and_status() -> None:
+    core = make_core()
+    server, port = create_grpc_server(core, "127.0.0.1:0")
+    await server.start()
+    try:
+        async with grpc.aio.insecure_channel(f"127.0.0.1:{port}") as ch:
+            stub = gateway_pb2_grpc.GuardStub(ch)
+            await stub.Check(_step(1), metadata=META)
+            with pytest.raises(grpc.aio.AioRpcError):
+                await stub.Check(_step(1))
+    finally:
+        await server.stop(None)
+    samples = {
+        (s.labels["method"], s.labels["status"]): s.value
+        for metric in core.metrics.registry.collect()
+        if metric.name == "guardad_request_seconds"
+        for s in metric.samples
+        if s.name.endswith("_count")
+    }
+    assert samples[("Check", "OK")] == 1.0 and samples[("Check", "UNAUTHENTICATED")] == 1.0
+
+
 async def test_health_serving(channel: grpc.aio.Channel) -> None:
     health = health_pb2_grpc.HealthStub(channel)
     r = await health.Check(health_pb2.HealthCheckRequest(service="guardad.v1.Guard"))
