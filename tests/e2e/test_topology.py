@@ -73,9 +73,12 @@ def _step(seq: int, session: str, **fields: object) -> dict[str, object]:
 
 
 def _jpeg() -> bytes:
-    for path in (ROOT / "models" / "test-images").glob("bus.jpg"):
-        return path.read_bytes()
-    pytest.skip("the bus.jpg sample is not cached (make models / the perception tests fetch it)")
+    from services.perception.samples import SampleUnavailable, sample_image
+
+    try:
+        return sample_image("bus.jpg").read_bytes()
+    except SampleUnavailable as exc:
+        pytest.skip(f"the bus.jpg sample photo is unavailable (registry unreachable?): {exc}")
 
 
 def test_rest_and_grpc_through_separate_processes(topology: dict[str, object]) -> None:
