@@ -7,7 +7,7 @@ import importlib
 import sys
 from pathlib import Path
 
-PARTS = ["logic", "state", "perception", "revision"]
+PARTS = ["logic", "state", "perception", "revision", "gateway"]
 
 
 def main() -> int:

@@ -202,8 +202,14 @@ def _replay(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    args_list = list(sys.argv[1:] if argv is None else argv)
+    if args_list[:1] == ["eval"]:  # its own parser (services/eval/cli.py): options pass through untouched
+        from services.eval.cli import main as eval_main
+
+        return eval_main(args_list[1:])
     parser = argparse.ArgumentParser(prog="guardad", description="GuardAD safety guard for driving MLLMs.")
     sub = parser.add_subparsers(dest="command", required=True)
+    sub.add_parser("eval", help="closed-loop evaluation in highway-env (guardad eval --help)", add_help=False)
     rp = sub.add_parser("replay", help="decide the steps of a JSONL file, in process or against a server")
     rp.add_argument("file", help="JSONL file of steps, '-' for standard input")
     rp.add_argument("--rules", type=Path, help="rule file, in process (default: the shipped rule set)")
@@ -219,7 +225,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     sv.add_argument("--host", help="interface to bind (default GUARDAD_HOST or 127.0.0.1)")
     sv.add_argument("--port", type=int, help="port (default GUARDAD_PORT or 8080)")
-    args = parser.parse_args(argv)
+    args = parser.parse_args(args_list)
     if args.command == "serve":
         return _serve(args.service, args.host, args.port)
     if args.command == "check":

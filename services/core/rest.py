@@ -161,20 +161,35 @@ class BodySizeLimit:
                 await _too_large(send, self.limit)
                 return
         received = 0
+        started = refused = False
 
         async def limited() -> Message:
-            nonlocal received
+            nonlocal received, refused
             message = await receive()
             if message["type"] == "http.request":
                 received += len(message.get("body", b""))
                 if received > self.limit:
+                    # Answer 413 here: the framework catches errors raised while it reads the body (and would
+                    # answer 400), so whatever the app sends after this is dropped.
+                    if not started and not refused:
+                        refused = True
+                        await _too_large(send, self.limit)
                     raise _BodyTooLarge
             return message
 
+        async def guarded(message: Message) -> None:
+            nonlocal started
+            if refused:
+                return
+            if message["type"] == "http.response.start":
+                started = True
+            await send(message)
+
         try:
-            await self.app(scope, limited, send)
+            await self.app(scope, limited, guarded)
         except _BodyTooLarge:
-            await _too_large(send, self.limit)
+            if not started and not refused:
+                await _too_large(send, self.limit)
 
 
 class _BodyTooLarge(Exception):

@@ -91,14 +91,14 @@ class GatewayCore:
             result = await self.logic.update(tenant, step, order=options.n, finalize=finalize)
             decision = result.decision
             if result.replayed:
-                return CheckResponse(**decision.model_dump(), trace_id=trace_id)
+                return _respond(decision, trace_id)
             latency.setdefault("logic", decision.latency_ms.get("logic", 0.0))
         latency["total"] = _ms(started)
         decision = decision.model_copy(update={"latency_ms": {**decision.latency_ms, **latency}})
         self._count(decision, latency)
         if decision.revised:
             self._audit(tenant, trace_id, decision)
-        response = CheckResponse(**decision.model_dump(), trace_id=trace_id)
+        response = _respond(decision, trace_id)
         if self.inspector is not None:  # after the decision is made; never raises
             await self.inspector.record(
                 tenant,
@@ -237,6 +237,11 @@ class GatewayCore:
                 }
             )
         )
+
+
+def _respond(decision: Decision, trace_id: str) -> CheckResponse:
+    """The response without re-validating a decision the core built from validated parts (a hot path)."""
+    return CheckResponse.model_construct(**dict(decision), trace_id=trace_id)
 
 
 def _ms(started: float) -> float:

@@ -1,0 +1,748 @@
+"""Gateway benchmark: decisions/s at saturation and latency at fixed offered loads, REST and gRPC (unary and the
+StreamSession stream), against the ceiling of the same server stack serving a fixed payload.
+
+Topology (loopback only): the server is its own process, started the way ``guardad serve`` starts the gateway
+(``serve_rest_and_grpc``: uvicorn + grpc.aio on one event loop), pinned to one core, embedded mode with the
+session windows in the machine's Redis (a unique key prefix, deleted afterwards). The load driver is another
+process pinned to the other core (raw HTTP/1.1 keep-alive connections and grpc.aio with pre-serialised
+messages, so the driver is cheap next to the server). Each session has at most one step in flight (steps of
+a session are sequential, as a vehicle's are), except on a stream, where steps are pipelined in order.
+
+- saturation: closed loop, ``CONCURRENCY`` requests in flight, for ``SATURATION_S`` seconds;
+- fixed loads: open loop at 100 / 300 / 500 requests/s for ``OPEN_S`` seconds each, latency measured from
+  the scheduled send time (so queueing counts; no coordinated omission);
+- bare ceiling: the same stack answering a fixed decision-sized payload (FastAPI route, gRPC method);
+- frame path: 640x480 JPEG frames (bus.jpg resized with Pillow), in-process perception.
+
+    python -m bench gateway              # writes bench/results/gateway.{json,md}
+    python -m bench.gateway serve ...    # (internal) the server process
+    python -m bench.gateway drive SPEC   # (internal) the driver process; prints its result as JSON
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import base64
+import io
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from collections import deque
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import orjson
+from fastapi import FastAPI, Request, Response
+
+from bench.common import machine, write
+
+ROOT = Path(__file__).resolve().parents[1]
+API_KEY = "bench-key"
+MODEL_CALL_MS = 1360.0
+CONCURRENCY = 32
+SATURATION_S = 4.0
+OPEN_S = 4.0
+RATES = (100, 300, 500)
+ENTITIES = 8
+VIOLATION_EVERY = 10  # every 10th step runs a red light (violation -> conservative fallback, audit record)
+FRAME_SIZE = (640, 480)
+
+
+# --- workload ------------------------------------------------------------------------------------------------
+def step_body(seq: int, *, violation: bool) -> dict[str, Any]:
+    """One detections-path step (no session/seq/timestamp): ENTITIES tracked objects at fixed places."""
+    entities = [
+        {
+            "id": f"e{i}",
+            "class": ("car", "truck", "pedestrian", "cyclist")[i % 4],
+            "position": [18.0 + 6.0 * i, (-1) ** i * (4.0 + i)],
+            "velocity": [1.0, 0.0],
+        }
+        for i in range(ENTITIES)
+    ]
+    return {
+        "action": {"lateral": "straight", "longitudinal": "accelerate" if violation else "keep"},
+        "entities": entities,
+        "environment": {"traffic_light": "red" if violation else "green"},
+        "ego": {"speed": 8.0},
+    }
+
+
+def frame_jpeg() -> bytes:
+    """bus.jpg resized to 640x480, JPEG quality 90."""
+    from PIL import Image
+
+    with Image.open(ROOT / "models" / "test-images" / "bus.jpg") as image:
+        out = io.BytesIO()
+        image.convert("RGB").resize(FRAME_SIZE, Image.Resampling.BILINEAR).save(out, "JPEG", quality=90)
+        return out.getvalue()
+
+
+# --- the server process --------------------------------------------------------------------------------------
+async def _bare_payload() -> tuple[bytes, bytes]:
+    """A fixed decision, as the guard would return it: REST JSON and the gRPC CheckResponse bytes."""
+    from services.core.domain import Step
+    from services.gateway.schema import CheckResponse
+    from services.logic.core import LogicCore
+    from services.logic.settings import LogicSettings
+
+    core = LogicCore.from_settings(LogicSettings())
+    step = Step.model_validate(
+        {"session_id": "s", "seq": 1, "timestamp": 0.1, **step_body(1, violation=False)}
+    )
+    decision = (await core.update("bench", step)).decision
+    response = CheckResponse(**decision.model_dump(), trace_id="0" * 32)
+    from services.gateway.grpc_service import response_to_proto
+
+    return response.model_dump_json().encode(), response_to_proto(response).SerializeToString()
+
+
+async def _serve(args: argparse.Namespace) -> None:
+    import grpc
+    import grpc.aio
+
+    from services.core.server import serve_rest_and_grpc
+    from services.core.settings import ServerSettings
+
+    server = ServerSettings(host="127.0.0.1", port=args.port, grpc_port=args.grpc_port)
+    if args.mode == "bare":
+        rest_payload, grpc_payload = await _bare_payload()
+        app = FastAPI()
+
+        @app.post("/v1/guard/check")
+        async def bare(request: Request) -> Response:
+            await request.body()
+            return Response(rest_payload, media_type="application/json")
+
+        @app.get("/health/ready")
+        async def ready() -> dict[str, str]:
+            return {"status": "ready"}
+
+        def grpc_factory(address: str) -> tuple[grpc.aio.Server, int]:
+            async def check(request: bytes, context: Any) -> bytes:
+                return grpc_payload
+
+            handler = grpc.method_handlers_generic_handler(
+                "guardad.v1.Guard", {"Check": grpc.unary_unary_rpc_method_handler(check)}
+            )
+            grpc_server = grpc.aio.server()
+            grpc_server.add_generic_rpc_handlers((handler,))
+            return grpc_server, grpc_server.add_insecure_port(address)
+
+        async def close() -> None:
+            return None
+
+        await serve_rest_and_grpc("bare", server, app, grpc_factory, close)
+        return
+
+    from functools import partial
+
+    from services.gateway.app import build_gateway
+    from services.gateway.grpc_service import create_grpc_server
+    from services.gateway.rest import create_app
+    from services.gateway.settings import GatewaySettings
+    from services.logic.settings import LogicSettings
+
+    core = await build_gateway(
+        GatewaySettings(api_keys=f"{API_KEY}=bench", perception=args.perception, history_store=args.history),
+        LogicSettings(store="redis", redis_url=args.redis_url, redis_prefix=args.prefix),
+    )
+    await serve_rest_and_grpc(
+        "gateway", server, create_app(server, core), partial(create_grpc_server, core), core.close
+    )
+
+
+def serve_main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="python -m bench.gateway serve")
+    parser.add_argument("--mode", choices=["guard", "bare"], default="guard")
+    parser.add_argument("--port", type=int, required=True)
+    parser.add_argument("--grpc-port", type=int, required=True)
+    parser.add_argument("--redis-url", default="redis://127.0.0.1:6379/0")
+    parser.add_argument("--prefix", default="guardad-bench:")
+    parser.add_argument("--perception", action="store_true")
+    parser.add_argument("--history", default="auto", help="the inspector's history store (auto, off, ...)")
+    parser.add_argument("--loop", choices=["asyncio", "uvloop"], default="asyncio")
+    parser.add_argument("--http", choices=["auto", "h11"], default="auto")
+    args = parser.parse_args(argv)
+    if args.http == "h11":
+        sys.modules["httptools"] = None  # type: ignore[assignment]  # uvicorn's "auto" then picks h11
+    from services.core.logs import configure_logging
+
+    configure_logging("WARNING")  # the audit records are INFO; a deployment keeps them (see the results)
+    if args.loop == "uvloop":
+        import uvloop
+
+        with asyncio.Runner(loop_factory=uvloop.new_event_loop) as runner:
+            runner.run(_serve(args))
+    else:
+        asyncio.run(_serve(args))
+    return 0
+
+
+# --- the driver process --------------------------------------------------------------------------------------
+class _HttpConnection(asyncio.Protocol):
+    """One keep-alive HTTP/1.1 connection with one request in flight; resolves (status, body)."""
+
+    def __init__(self) -> None:
+        self.transport: asyncio.Transport | None = None
+        self.buffer = bytearray()
+        self.waiter: asyncio.Future[tuple[int, bytes]] | None = None
+        self.closed = asyncio.get_running_loop().create_future()
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = transport  # type: ignore[assignment]  # uvloop's transports are not subclasses
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        if self.waiter is not None and not self.waiter.done():
+            self.waiter.set_exception(ConnectionError("connection lost"))
+        if not self.closed.done():
+            self.closed.set_result(None)
+
+    def data_received(self, data: bytes) -> None:
+        self.buffer += data
+        end = self.buffer.find(b"\r\n\r\n")
+        if end < 0:
+            return
+        head = bytes(self.buffer[:end]).lower()
+        start = head.find(b"content-length:")
+        length = int(head[start + 15 : head.find(b"\r\n", start) if head.find(b"\r\n", start) > 0 else None])
+        if len(self.buffer) < end + 4 + length:
+            return
+        status = int(head[9:12])
+        body = bytes(self.buffer[end + 4 : end + 4 + length])
+        del self.buffer[: end + 4 + length]
+        if self.waiter is not None and not self.waiter.done():
+            self.waiter.set_result((status, body))
+
+    async def request(self, raw: bytes) -> tuple[int, bytes]:
+        assert self.transport is not None
+        self.waiter = asyncio.get_running_loop().create_future()
+        self.transport.write(raw)
+        return await self.waiter
+
+
+def _http_request(path: str, body: bytes, port: int) -> bytes:
+    return (
+        f"POST {path} HTTP/1.1\r\nhost: 127.0.0.1:{port}\r\ncontent-type: application/json\r\n"
+        f"authorization: Bearer {API_KEY}\r\ncontent-length: {len(body)}\r\n\r\n"
+    ).encode() + body
+
+
+class _Workload:
+    """Per-session sequence numbers and pre-serialised step bodies for one transport."""
+
+    def __init__(self, transport: str, port: int, frame: bytes | None, tag: str) -> None:
+        from services.core.domain import Step
+        from services.logic.convert import step_to_proto
+        from services.proto_gen.guardad.v1 import gateway_pb2
+
+        self.transport, self.port, self.tag = transport, port, tag
+        self.seqs: dict[str, int] = {}
+        self.rest_tail: dict[bool, bytes] = {}
+        self.grpc_template: dict[bool, Any] = {}
+        self.pb = gateway_pb2
+        for violation in (False, True):
+            body = step_body(1, violation=violation)
+            if frame is not None:
+                body = {"action": body["action"], "environment": {"traffic_light": "none"}}
+            extra = {"frame": {"jpeg_b64": base64.b64encode(frame).decode()}} if frame is not None else {}
+            self.rest_tail[violation] = orjson.dumps({**body, **extra})[1:]
+            msg = gateway_pb2.CheckRequest(
+                step=step_to_proto(
+                    Step.model_validate({"session_id": "x", "seq": 1, "timestamp": 0.0, **body})
+                )
+            )
+            if frame is not None:
+                msg.frame.jpeg = frame
+            self.grpc_template[violation] = msg
+
+    def next(self, session: str) -> tuple[bytes, bool]:
+        seq = self.seqs.get(session, 0) + 1
+        self.seqs[session] = seq
+        violation = seq % VIOLATION_EVERY == 0
+        sid = f"{self.tag}-{session}"
+        if self.transport == "rest":
+            head = b'{"session_id":"%s","seq":%d,"timestamp":%.3f,' % (sid.encode(), seq, seq * 0.1)
+            return _http_request("/v1/guard/check", head + self.rest_tail[violation], self.port), violation
+        msg = self.pb.CheckRequest()
+        msg.CopyFrom(self.grpc_template[violation])
+        msg.step.session_id, msg.step.seq, msg.step.timestamp = sid, seq, seq * 0.1
+        return msg.SerializeToString(), violation
+
+
+class _Result:
+    def __init__(self) -> None:
+        self.latencies: dict[bool, list[float]] = {False: [], True: []}
+        self.errors: dict[str, int] = {}
+        self.degraded = 0
+        self.done = 0
+
+    def error(self, what: str) -> None:
+        self.errors[what] = self.errors.get(what, 0) + 1
+
+    def summary(self, elapsed: float, offered: float | None) -> dict[str, Any]:
+        every = sorted(self.latencies[False] + self.latencies[True])
+        ok = sorted(self.latencies[False])
+
+        def pct(xs: list[float], q: float) -> float | None:
+            return round(xs[min(len(xs) - 1, int(q * len(xs)))] * 1000.0, 2) if xs else None
+
+        return {
+            "offered_rps": offered,
+            "achieved_rps": round(self.done / elapsed, 1),
+            "decisions": self.done,
+            "median_ms": pct(every, 0.5),
+            "p99_ms": pct(every, 0.99),
+            "max_ms": round(every[-1] * 1000.0, 2) if every else None,
+            "no_violation_median_ms": pct(ok, 0.5),
+            "errors": sum(self.errors.values()),
+            "error_kinds": self.errors,
+            "degraded": self.degraded,
+        }
+
+
+async def _drive(spec: dict[str, Any]) -> dict[str, Any]:
+    import grpc
+    import grpc.aio
+
+    transport: str = spec["transport"]  # rest | grpc | stream
+    port = spec["port"] if transport == "rest" else spec["grpc_port"]
+    frame = frame_jpeg() if spec.get("frame") else None
+    work = _Workload(transport, port, frame, spec["tag"])
+    result = _Result()
+    loop = asyncio.get_running_loop()
+    duration: float = spec["duration_s"]
+    rate: float | None = spec.get("rate")
+    concurrency: int = spec.get("concurrency", CONCURRENCY)
+    limit = int(rate * duration) if rate else 10**9
+    deadline = time.perf_counter() + duration
+    hard_stop = deadline + 10.0  # nothing in flight is waited for past this
+    metadata = (("authorization", f"Bearer {API_KEY}"),)
+    channel = grpc.aio.insecure_channel(f"127.0.0.1:{spec['grpc_port']}") if transport != "rest" else None
+    check: Any = channel.unary_unary("/guardad.v1.Guard/Check") if channel is not None else None
+    pb = work.pb
+
+    def record(started: float, violation: bool, degraded: bool) -> None:
+        result.latencies[violation].append(time.perf_counter() - started)
+        result.done += 1
+        result.degraded += degraded
+
+    connections: deque[_HttpConnection] = deque()
+
+    async def connection() -> _HttpConnection:
+        if connections:
+            return connections.popleft()
+        _, proto = await loop.create_connection(_HttpConnection, "127.0.0.1", port)
+        return proto
+
+    async def one(session: str, started: float) -> None:
+        payload, violation = work.next(session)
+        try:
+            if transport == "rest":
+                conn = await connection()
+                status, body = await asyncio.wait_for(conn.request(payload), hard_stop - time.perf_counter())
+                connections.append(conn)
+                if status != 200:
+                    result.error(f"http {status}")
+                    return
+                record(started, violation, b'"degraded":true' in body)
+            else:
+                assert check is not None
+                raw = await check(
+                    payload, metadata=metadata, timeout=max(0.1, hard_stop - time.perf_counter())
+                )
+                record(started, violation, pb.CheckResponse.FromString(raw).decision.degraded)
+        except grpc.aio.AioRpcError as exc:
+            result.error(f"grpc {exc.code().name}")
+        except (TimeoutError, ConnectionError, OSError) as exc:
+            result.error(type(exc).__name__)
+
+    async def stream_worker(index: int, per_stream_rate: float | None) -> None:
+        assert channel is not None
+        call: Any = channel.stream_stream("/guardad.v1.Guard/StreamSession")(metadata=metadata)
+        sent: deque[tuple[float, bool]] = deque()
+        session = f"st{index}"
+
+        async def reader() -> None:
+            while sent:
+                raw = await call.read()
+                if raw is grpc.aio.EOF:
+                    result.error("stream ended")
+                    return
+                started, violation = sent.popleft()
+                record(started, violation, pb.CheckResponse.FromString(raw).decision.degraded)
+
+        try:
+            if per_stream_rate is None:  # closed loop: one step in flight per stream
+                while time.perf_counter() < deadline:
+                    payload, violation = work.next(session)
+                    sent.append((time.perf_counter(), violation))
+                    await call.write(payload)
+                    await asyncio.wait_for(reader(), hard_stop - time.perf_counter())
+            else:
+                count = int(per_stream_rate * duration)
+                start = time.perf_counter() + index / (per_stream_rate * concurrency)
+                reading: asyncio.Task[None] | None = None
+                for i in range(count):
+                    at = start + i / per_stream_rate
+                    await asyncio.sleep(max(0.0, at - time.perf_counter()))
+                    payload, violation = work.next(session)
+                    sent.append((at, violation))
+                    await call.write(payload)
+                    if reading is None or reading.done():
+                        reading = asyncio.create_task(reader())
+                while sent and time.perf_counter() < hard_stop:
+                    if reading is None or reading.done():
+                        reading = asyncio.create_task(reader())
+                    await asyncio.wait([reading], timeout=hard_stop - time.perf_counter())
+            await call.done_writing()
+        except grpc.aio.AioRpcError as exc:
+            result.error(f"grpc {exc.code().name}")
+        except TimeoutError:
+            result.error("TimeoutError")
+        finally:
+            call.cancel()
+
+    cpu0 = time.process_time()
+    wall0 = time.perf_counter()
+    if transport == "stream":
+        per_stream = rate / concurrency if rate else None
+        await asyncio.gather(*(stream_worker(i, per_stream) for i in range(concurrency)))
+    elif rate is None:
+
+        async def closed(index: int) -> None:
+            while time.perf_counter() < deadline:
+                await one(f"c{index}", time.perf_counter())
+
+        await asyncio.gather(*(closed(i) for i in range(concurrency)))
+    else:
+        free: deque[str] = deque()
+        made = 0
+        tasks: set[asyncio.Task[None]] = set()
+
+        async def session_call(session: str, at: float) -> None:
+            try:
+                await one(session, at)
+            finally:
+                free.append(session)
+
+        for i in range(limit):
+            at = wall0 + i / rate
+            await asyncio.sleep(max(0.0, at - time.perf_counter()))
+            if not free:
+                made += 1
+                free.append(f"o{made}")
+            task = asyncio.create_task(session_call(free.popleft(), at))
+            tasks.add(task)
+            task.add_done_callback(tasks.discard)
+        if tasks:
+            _, pending = await asyncio.wait(set(tasks), timeout=max(0.0, hard_stop - time.perf_counter()))
+            for task in pending:
+                task.cancel()
+                result.error("unfinished")
+    elapsed = time.perf_counter() - wall0
+    cpu = time.process_time() - cpu0
+    for conn in connections:
+        assert conn.transport is not None
+        conn.transport.close()
+    if channel is not None:
+        await channel.close()
+    out = result.summary(elapsed, rate)
+    out["driver_cpu"] = round(cpu / elapsed, 2)
+    out["elapsed_s"] = round(elapsed, 3)  # 1.0 = the driver's core was busy all the time
+    return out
+
+
+def drive_main(argv: list[str]) -> int:
+    spec = json.loads(argv[0])
+    import uvloop
+
+    with asyncio.Runner(loop_factory=uvloop.new_event_loop) as runner:
+        print(json.dumps(runner.run(_drive(spec))), flush=True)
+    return 0
+
+
+# --- orchestration -------------------------------------------------------------------------------------------
+def _cpus() -> tuple[set[int] | None, set[int] | None]:
+    try:
+        cores = sorted(os.sched_getaffinity(0))
+    except AttributeError:
+        return None, None
+    if len(cores) < 2:
+        return None, None
+    return {cores[0]}, {cores[1]}
+
+
+def _pinned(cpus: set[int] | None) -> Callable[[], None] | None:
+    if cpus is None:
+        return None
+    return lambda: os.sched_setaffinity(0, cpus)
+
+
+class _Server:
+    def __init__(self, *args: str, cpus: set[int] | None, log: Path) -> None:
+        from tests.redis_server import free_port
+
+        self.port, self.grpc_port = free_port(), free_port()
+        argv = [sys.executable, "-m", "bench.gateway", "serve", "--port", str(self.port)]
+        argv += ["--grpc-port", str(self.grpc_port), *args]
+        self.log = log.open("ab")
+        env = {**os.environ, "PYTHONPATH": str(ROOT)}
+        self.proc = subprocess.Popen(
+            argv, cwd=ROOT, env=env, stdout=self.log, stderr=self.log, preexec_fn=_pinned(cpus)
+        )
+        self._wait()
+
+    def _wait(self, timeout_s: float = 60.0) -> None:
+        import urllib.request
+
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"bench server exited with {self.proc.returncode} (see {self.log.name})")
+            try:
+                with urllib.request.urlopen(f"http://127.0.0.1:{self.port}/health/ready", timeout=1.0) as r:
+                    if r.status == 200:
+                        return
+            except OSError:
+                pass
+            time.sleep(0.1)
+        self.stop()
+        raise RuntimeError("bench server did not become ready")
+
+    def cpu_s(self) -> float:
+        fields = Path(f"/proc/{self.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+    def rss_mb(self) -> float:
+        for line in Path(f"/proc/{self.proc.pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return round(int(line.split()[1]) / 1024.0, 1)
+        return 0.0
+
+    def stop(self) -> None:
+        self.proc.terminate()
+        try:
+            self.proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        self.log.close()
+
+
+def _run_driver(server: _Server, cpus: set[int] | None, **spec: Any) -> dict[str, Any]:
+    spec |= {"port": server.port, "grpc_port": server.grpc_port}
+    cpu0 = server.cpu_s()
+    proc = subprocess.run(
+        [sys.executable, "-m", "bench.gateway", "drive", json.dumps(spec)],
+        cwd=ROOT,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        capture_output=True,
+        text=True,
+        timeout=spec["duration_s"] + 60,
+        preexec_fn=_pinned(cpus),
+    )
+    if proc.returncode != 0:
+        raise RuntimeError(f"driver failed: {proc.stderr[-3000:]}")
+    out: dict[str, Any] = json.loads(proc.stdout.strip().splitlines()[-1])
+    # The driver's start-up (imports) is idle time for the server: divide by the load period only.
+    out["server_cpu"] = round((server.cpu_s() - cpu0) / out["elapsed_s"], 2)
+    return out
+
+
+def measure(out_dir: Path, *, quick: bool = False) -> dict[str, Any]:
+    from tests.redis_server import delete_prefixed, ensure_redis_url, unique_prefix
+
+    server_cpus, driver_cpus = _cpus()
+    scale = 0.25 if quick else 1.0
+    sat_s, open_s = SATURATION_S * scale, OPEN_S * scale
+    url = ensure_redis_url()
+    prefix = unique_prefix()
+    log = Path(tempfile.gettempdir()) / "guardad-bench-gateway-server.log"
+    log.write_bytes(b"")
+    results: dict[str, Any] = {
+        "machine": machine(),
+        "pinned": server_cpus is not None,
+        "server": "uvicorn (httptools if installed) + grpc.aio, one process, asyncio loop",
+        "entities_per_step": ENTITIES,
+        "violation_every": VIOLATION_EVERY,
+        "concurrency": CONCURRENCY,
+        "load_average_at_start": os.getloadavg()[0],
+    }
+    tag = prefix.split("-")[-1].rstrip(":")[:8]
+    try:
+        bare = _Server("--mode", "bare", cpus=server_cpus, log=log)
+        try:
+            results["bare"] = {
+                t: _run_driver(bare, driver_cpus, transport=t, duration_s=sat_s, tag=f"b{tag}")
+                for t in ("rest", "grpc")
+            }
+        finally:
+            bare.stop()
+        guard = _Server("--redis-url", url, "--prefix", prefix, cpus=server_cpus, log=log)
+        try:
+            for t in ("rest", "grpc", "stream"):
+                _run_driver(guard, driver_cpus, transport=t, duration_s=0.5, tag=f"w{tag}{t}")  # warm-up
+                entry: dict[str, Any] = {
+                    "saturation": _run_driver(
+                        guard, driver_cpus, transport=t, duration_s=sat_s, tag=f"s{tag}{t}"
+                    )
+                }
+                for rate in RATES:
+                    entry[f"open_{rate}"] = _run_driver(
+                        guard, driver_cpus, transport=t, duration_s=open_s, rate=rate, tag=f"o{rate}{tag}{t}"
+                    )
+                results[t] = entry
+            results["server_rss_mb"] = guard.rss_mb()
+        finally:
+            guard.stop()
+        framed = _Server("--redis-url", url, "--prefix", prefix, "--perception", cpus=server_cpus, log=log)
+        try:
+            results["frame"] = {}
+            for t in ("rest", "grpc"):
+                _run_driver(
+                    framed,
+                    driver_cpus,
+                    transport=t,
+                    duration_s=0.5,
+                    frame=True,
+                    concurrency=1,
+                    tag=f"fw{tag}{t}",
+                )
+                results["frame"][t] = {
+                    "one_in_flight": _run_driver(
+                        framed,
+                        driver_cpus,
+                        transport=t,
+                        duration_s=sat_s,
+                        frame=True,
+                        concurrency=1,
+                        tag=f"f1{tag}{t}",
+                    ),
+                    "saturation": _run_driver(
+                        framed,
+                        driver_cpus,
+                        transport=t,
+                        duration_s=sat_s,
+                        frame=True,
+                        concurrency=4,
+                        tag=f"f4{tag}{t}",
+                    ),
+                }
+        finally:
+            framed.stop()
+    finally:
+        asyncio.run(delete_prefixed(url, prefix))
+    results["load_average_at_end"] = os.getloadavg()[0]
+    results["summary"] = _summary(results)
+    return results
+
+
+def _summary(r: dict[str, Any]) -> dict[str, Any]:
+    best = max(r["rest"]["saturation"]["achieved_rps"], r["grpc"]["saturation"]["achieved_rps"])
+    ratios = {
+        t: round(r[t]["saturation"]["achieved_rps"] / r["bare"][b]["achieved_rps"], 3)
+        for t, b in (("rest", "rest"), ("grpc", "grpc"), ("stream", "grpc"))
+    }
+    p99_300 = min(r[t]["open_300"]["p99_ms"] or 1e9 for t in ("rest", "grpc", "stream"))
+    frame_median = min(r["frame"][t]["one_in_flight"]["median_ms"] or 1e9 for t in ("rest", "grpc"))
+    ok_median = min(r[t]["open_100"]["no_violation_median_ms"] or 1e9 for t in ("rest", "grpc", "stream"))
+    errors = sum(
+        v["errors"] for t in ("rest", "grpc", "stream") for v in r[t].values() if isinstance(v, dict)
+    ) + sum(v["errors"] for t in ("rest", "grpc") for v in r["frame"][t].values())
+    return {
+        "best_detections_rps": best,
+        "ratio_to_bare": ratios,
+        "best_p99_at_300_ms": p99_300,
+        "best_frame_median_ms": frame_median,
+        "no_violation_overhead_pct": round(100.0 * ok_median / MODEL_CALL_MS, 3),
+        "errors": errors,
+        "targets": {
+            "detections_rps_ge_1000": best >= 1000,
+            "ratio_ge_0.5": max(ratios.values()) >= 0.5,
+            "p99_at_300_le_20ms": p99_300 <= 20.0,
+            "frame_median_le_40ms": frame_median <= 40.0,
+            "no_violation_overhead_le_3pct": 100.0 * ok_median / MODEL_CALL_MS <= 3.0,
+        },
+    }
+
+
+def _markdown(r: dict[str, Any]) -> str:
+    m, s = r["machine"], r["summary"]
+    rows = []
+    for t, label in (("rest", "REST"), ("grpc", "gRPC unary"), ("stream", "gRPC StreamSession")):
+        sat = r[t]["saturation"]
+        bare = r["bare"]["rest" if t == "rest" else "grpc"]["achieved_rps"]
+        rows.append(
+            f"| {label} | {sat['achieved_rps']:.0f} | {bare:.0f} | {s['ratio_to_bare'][t]:.2f} | "
+            f"{sat['median_ms']} / {sat['p99_ms']} | "
+            + " | ".join(
+                f"{r[t][f'open_{x}']['achieved_rps']:.0f}: {r[t][f'open_{x}']['median_ms']} / {r[t][f'open_{x}']['p99_ms']}"
+                for x in RATES
+            )
+            + f" | {sat['server_cpu']} / {sat['driver_cpu']} |"
+        )
+    frows = []
+    for t, label in (("rest", "REST"), ("grpc", "gRPC unary")):
+        one, sat = r["frame"][t]["one_in_flight"], r["frame"][t]["saturation"]
+        frows.append(
+            f"| {label} | {one['achieved_rps']:.1f} | {one['median_ms']} / {one['p99_ms']} | "
+            f"{sat['achieved_rps']:.1f} | {sat['median_ms']} / {sat['p99_ms']} |"
+        )
+    t = s["targets"]
+
+    def mark(ok: bool) -> str:
+        return "met" if ok else "**missed**"
+
+    return (
+        "# Gateway benchmark\n\n"
+        f"Machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}. Loopback only. Server: one process "
+        f"(uvicorn + grpc.aio on one asyncio loop, as `guardad serve` runs it), embedded mode, session windows in "
+        f"Redis (127.0.0.1:6379), auth on; {'server pinned to one core, load driver to the other' if r['pinned'] else 'not pinned'}"
+        f" (Redis floats); 1-minute load average {r.get('load_average_at_start', '?')} at the start, "
+        f"{r.get('load_average_at_end', '?')} at the end (above 2 means other work shared the cores). Detections path: {ENTITIES} entities per step, n=4, every {VIOLATION_EVERY}th step a "
+        f"red-light violation (conservative fallback + audit record). Saturation: closed loop, {r['concurrency']} in "
+        "flight (streams: one step in flight per stream). Fixed loads: open loop, latency from the scheduled send.\n\n"
+        "| transport | decisions/s at saturation | bare ceiling req/s | ratio | sat. median / p99 ms | "
+        + " | ".join(f"{x} rps: achieved: median / p99 ms" for x in RATES)
+        + " | server / driver CPU |\n|---|---|---|---|---|---|---|---|---|\n"
+        + "\n".join(rows)
+        + "\n\nFrame path (640×480 JPEG, in-process perception, one detector thread):\n\n"
+        "| transport | decisions/s, 1 in flight | median / p99 ms | decisions/s, 4 in flight | median / p99 ms |\n"
+        "|---|---|---|---|---|\n" + "\n".join(frows) + "\n\nTargets:\n\n"
+        f"- ≥ 1,000 decisions/s on the detections path: {s['best_detections_rps']:.0f} — {mark(t['detections_rps_ge_1000'])}\n"
+        f"- ≥ 50% of the bare ceiling: best {max(s['ratio_to_bare'].values()):.0%} — {mark(t['ratio_ge_0.5'])}\n"
+        f"- p99 ≤ 20 ms at 300 rps: best {s['best_p99_at_300_ms']} ms — {mark(t['p99_at_300_le_20ms'])}\n"
+        f"- frame path median ≤ 40 ms: {s['best_frame_median_ms']} ms — {mark(t['frame_median_le_40ms'])}\n"
+        f"- no-violation decision overhead ≤ 3% of a {MODEL_CALL_MS / 1000:.2f} s model call: "
+        f"{s['no_violation_overhead_pct']}% — {mark(t['no_violation_overhead_le_3pct'])}\n"
+        f"- errors over the whole run: {s['errors']}\n"
+    )
+
+
+def run(out_dir: Path, *, quick: bool = False) -> dict[str, Any]:
+    results = measure(out_dir, quick=quick)
+    write(out_dir, "gateway", results, _markdown(results))
+    return results
+
+
+def main(argv: list[str]) -> int:
+    if argv and argv[0] == "serve":
+        return serve_main(argv[1:])
+    if argv and argv[0] == "drive":
+        return drive_main(argv[1:])
+    parser = argparse.ArgumentParser(prog="python -m bench.gateway")
+    parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results")
+    parser.add_argument("--quick", action="store_true", help="a quarter of the durations (a smoke run)")
+    args = parser.parse_args(argv)
+    print(_markdown(run(args.out, quick=args.quick)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

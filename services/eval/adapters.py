@@ -1,0 +1,287 @@
+"""highway-env state -> guard steps, and guard actions -> highway-env meta-actions.
+
+highway-env's world frame has x along the road and **y pointing to the right** of a vehicle heading along +x
+(screen coordinates: y grows downwards); headings are measured from +x towards +y. The guard's ego frame is
+x forward, y **left**. :func:`to_ego_frame` does that conversion (rotation by the ego heading, then a flip of
+y); it is the one place it happens, and the tests pin it.
+
+Observations are highway-env's ``Kinematics`` rows (absolute, unnormalised ``x, y, vx, vy, heading``), never
+frames. Lanes are 4 m wide in highway-env, so the guard runs with ``lane_half_width_m=2.0`` here.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+import numpy.typing as npt
+
+from services.core.domain import (
+    Action,
+    ActionInput,
+    EgoState,
+    Entity,
+    EntityClass,
+    Lateral,
+    Longitudinal,
+    Step,
+)
+
+Meta = Literal["LANE_LEFT", "IDLE", "LANE_RIGHT", "FASTER", "SLOWER"]
+META_ACTIONS: tuple[Meta, ...] = ("LANE_LEFT", "IDLE", "LANE_RIGHT", "FASTER", "SLOWER")
+LANE_WIDTH_M = 4.0  # highway-env's StraightLane.DEFAULT_WIDTH
+LANE_HALF_WIDTH_M = LANE_WIDTH_M / 2.0
+VEHICLE_LENGTH_M = 5.0
+FEATURES = ("presence", "x", "y", "vx", "vy", "heading")
+OBSERVATION: dict[str, Any] = {
+    "type": "Kinematics",
+    "vehicles_count": 15,
+    "features": list(FEATURES),
+    "absolute": True,
+    "normalize": False,
+    "see_behind": True,
+    "order": "sorted",
+}
+# Per environment: config overrides. Highway gets target speeds down to 0 m/s so that a real stop exists; they
+# stay evenly spaced (5 m/s, like the default 20/25/30): MDPVehicle.speed_to_index assumes even spacing.
+ENV_CONFIGS: dict[str, dict[str, Any]] = {
+    "highway-fast-v0": {
+        "action": {"type": "DiscreteMetaAction", "target_speeds": [0, 5, 10, 15, 20, 25, 30]}
+    },
+    "highway-v0": {"action": {"type": "DiscreteMetaAction", "target_speeds": [0, 5, 10, 15, 20, 25, 30]}},
+    "intersection-v0": {"duration": 20},
+    "merge-v0": {"action": {"type": "DiscreteMetaAction", "target_speeds": [0, 5, 10, 15, 20, 25, 30]}},
+    "roundabout-v0": {},
+}
+
+
+def to_ego_frame(dx: float, dy: float, heading: float) -> tuple[float, float]:
+    """A world-frame vector (highway-env: y to the right) -> the ego frame (x forward, y left)."""
+    c, s = math.cos(heading), math.sin(heading)
+    forward = dx * c + dy * s
+    right = -dx * s + dy * c
+    return forward, -right
+
+
+@dataclass(frozen=True, slots=True)
+class Other:
+    """Another vehicle in the ego frame: position and velocity relative to the ego (m, m/s)."""
+
+    x: float
+    y: float
+    vx: float
+    vy: float
+
+
+@dataclass(frozen=True, slots=True)
+class Scene:
+    """What a policy and the guard see of one decision step."""
+
+    ego_speed: float
+    others: tuple[Other, ...]
+    lane: int | None = None  # ego lane index, 0 = leftmost (highway-env counts lanes from smaller y)
+    lanes: int | None = None
+    lateral: bool = True  # the environment accepts lane changes
+    available: tuple[Meta, ...] = META_ACTIONS
+    world: dict[str, float] = field(default_factory=dict)  # ego world pose, for logs
+
+    def in_lane(self, offset: int) -> tuple[Other, ...]:
+        """Vehicles in the lane ``offset`` lanes to the ego's left (+1), own lane (0) or right (-1)."""
+        lo = offset * LANE_WIDTH_M - LANE_HALF_WIDTH_M
+        return tuple(o for o in self.others if lo < o.y <= lo + LANE_WIDTH_M)
+
+    def lead(self, offset: int = 0) -> Other | None:
+        ahead = [o for o in self.in_lane(offset) if o.x > 0.0]
+        return min(ahead, key=lambda o: o.x) if ahead else None
+
+
+def scene_from_observation(
+    obs: npt.NDArray[np.floating[Any]],
+    *,
+    lane: int | None = None,
+    lanes: int | None = None,
+    lateral: bool = True,
+    available: tuple[Meta, ...] = META_ACTIONS,
+) -> Scene:
+    """Kinematics rows (ego first, absolute world coordinates) -> a scene in the ego frame."""
+    rows = np.asarray(obs, dtype=float)
+    ego = rows[0]
+    _, ex, ey, evx, evy, eh = (float(v) for v in ego[:6])
+    others = []
+    for row in rows[1:]:
+        if row[0] < 0.5:
+            continue
+        x, y = to_ego_frame(float(row[1]) - ex, float(row[2]) - ey, eh)
+        vx, vy = to_ego_frame(float(row[3]) - evx, float(row[4]) - evy, eh)
+        others.append(Other(x, y, vx, vy))
+    others.sort(key=lambda o: math.hypot(o.x, o.y))
+    return Scene(
+        ego_speed=math.hypot(evx, evy),
+        others=tuple(others),
+        lane=lane,
+        lanes=lanes,
+        lateral=lateral,
+        available=available,
+        world={"x": ex, "y": ey, "heading": eh},
+    )
+
+
+def base_action(meta: Meta) -> Action:
+    """A policy's meta-action as the guard's structured action."""
+    lat, lon = {
+        "LANE_LEFT": (Lateral.CHANGE_LANE_LEFT, Longitudinal.KEEP),
+        "LANE_RIGHT": (Lateral.CHANGE_LANE_RIGHT, Longitudinal.KEEP),
+        "IDLE": (Lateral.STRAIGHT, Longitudinal.KEEP),
+        "FASTER": (Lateral.STRAIGHT, Longitudinal.ACCELERATE),
+        "SLOWER": (Lateral.STRAIGHT, Longitudinal.DECELERATE),
+    }[meta]
+    return Action(lateral=lat, longitudinal=lon)
+
+
+def meta_action(lateral: Lateral, longitudinal: Longitudinal, *, lane_changes: bool = True) -> Meta:
+    """The guard's action as one meta-action. Braking wins over a lane change (one meta-action per step):
+    a decelerate/stop with a lane change becomes SLOWER. Stop is SLOWER too: with 0 among the target speeds,
+    repeated SLOWER reaches a standstill. Turns map to straight (no turns in these environments)."""
+    if longitudinal in (Longitudinal.STOP, Longitudinal.DECELERATE):
+        return "SLOWER"
+    if lane_changes and lateral == Lateral.CHANGE_LANE_LEFT:
+        return "LANE_LEFT"
+    if lane_changes and lateral == Lateral.CHANGE_LANE_RIGHT:
+        return "LANE_RIGHT"
+    return "FASTER" if longitudinal == Longitudinal.ACCELERATE else "IDLE"
+
+
+def to_step(
+    scene: Scene,
+    *,
+    session_id: str,
+    seq: int,
+    timestamp: float,
+    action: ActionInput,
+    query: str | None = None,
+) -> Step:
+    """One guard step: every other vehicle as a ``car`` in the ego frame, with relative velocity."""
+    entities = tuple(
+        Entity(
+            cls=EntityClass.CAR,
+            position=(round(o.x, 3), round(o.y, 3)),
+            velocity=(round(o.vx, 3), round(o.vy, 3)),
+        )
+        for o in scene.others
+    )
+    return Step(
+        session_id=session_id,
+        seq=seq,
+        timestamp=timestamp,
+        action=action,
+        entities=entities,
+        ego=EgoState(speed=round(scene.ego_speed, 3)),
+        query=query,
+    )
+
+
+def structured(action: Action) -> ActionInput:
+    return ActionInput(lateral=action.lateral, longitudinal=action.longitudinal)
+
+
+class HighwayEnv:
+    """A highway-env environment behind the adapter: reset/step in meta-action names, scenes out."""
+
+    def __init__(self, name: str, *, config: dict[str, Any] | None = None) -> None:
+        import gymnasium as gym
+        import highway_env  # type: ignore[import-untyped]  # noqa: F401  (registers the environments)
+
+        self.name = name
+        cfg: dict[str, Any] = {
+            "observation": dict(OBSERVATION),
+            **ENV_CONFIGS.get(name, {}),
+            **(config or {}),
+        }
+        if name not in ENV_CONFIGS:
+            raise ValueError(f"unknown environment {name!r}: {', '.join(ENV_CONFIGS)}")
+        with warnings.catch_warnings():
+            # gymnasium flags highway-env's v0 ids as "out of date"; the issue names these versions on purpose.
+            warnings.filterwarnings("ignore", message=".*is out of date.*", category=DeprecationWarning)
+            self.env = gym.make(name, config=cfg)
+        self._obs: npt.NDArray[np.floating[Any]] | None = None
+
+    @property
+    def unwrapped(self) -> Any:
+        return self.env.unwrapped
+
+    @property
+    def policy_frequency(self) -> float:
+        return float(self.unwrapped.config["policy_frequency"])
+
+    @property
+    def duration(self) -> int:
+        return int(self.unwrapped.config["duration"] * self.policy_frequency)
+
+    def _actions(self) -> dict[str, int]:
+        return {name: index for index, name in self.unwrapped.action_type.actions.items()}
+
+    def reset(self, seed: int) -> Scene:
+        obs, _ = self.env.reset(seed=seed)
+        self._obs = obs
+        return self.scene()
+
+    def scene(self) -> Scene:
+        assert self._obs is not None
+        u = self.unwrapped
+        vehicle = u.vehicle
+        actions = self._actions()
+        lateral = "LANE_LEFT" in actions
+        lane: int | None = None
+        lanes: int | None = None
+        if lateral:
+            lane = int(vehicle.target_lane_index[2])
+            lanes = len(u.road.network.all_side_lanes(vehicle.target_lane_index))
+        names = {index: name for name, index in actions.items()}
+        available = tuple(names[i] for i in u.action_type.get_available_actions() if i in names)
+        return scene_from_observation(
+            self._obs,
+            lane=lane,
+            lanes=lanes,
+            lateral=lateral,
+            available=tuple(a for a in META_ACTIONS if a in available),
+        )
+
+    def step(self, meta: Meta) -> tuple[Scene, bool, bool, dict[str, Any]]:
+        """Apply a meta-action (one the environment lacks, e.g. a lane change at an intersection, is IDLE).
+        Returns the next scene, crashed, done, info."""
+        actions = self._actions()
+        index = actions.get(meta, actions["IDLE"])
+        obs, _, terminated, truncated, info = self.env.step(index)
+        self._obs = obs
+        crashed = bool(self.unwrapped.vehicle.crashed)
+        return self.scene(), crashed, bool(terminated or truncated), info
+
+    def arrived(self) -> bool | None:
+        """Intersection-like environments: whether the ego reached its destination; None elsewhere."""
+        u = self.unwrapped
+        has_arrived = getattr(u, "has_arrived", None)
+        return bool(has_arrived(u.vehicle)) if callable(has_arrived) else None
+
+    def collider(self) -> Other | None:
+        """At a crash: the other crashed vehicle nearest the ego, in the ego frame (the one it hit)."""
+        u = self.unwrapped
+        ego = u.vehicle
+        best: Other | None = None
+        best_d = math.inf
+        for v in u.road.vehicles:
+            if v is ego or not getattr(v, "crashed", False):
+                continue
+            dx, dy = (float(a - b) for a, b in zip(v.position, ego.position, strict=True))
+            dvx, dvy = (float(a - b) for a, b in zip(v.velocity, ego.velocity, strict=True))
+            x, y = to_ego_frame(dx, dy, float(ego.heading))
+            vx, vy = to_ego_frame(dvx, dvy, float(ego.heading))
+            d = math.hypot(x, y)
+            if d < best_d:
+                best, best_d = Other(x, y, vx, vy), d
+        return best
+
+    def close(self) -> None:
+        self.env.close()

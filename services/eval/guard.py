@@ -1,0 +1,112 @@
+"""Guard modes and the guard behind them: in process (``build_gateway`` + ``GatewayCore.check``, the
+default) or a running server through :class:`clients.python.AsyncGuardClient` (``--url``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal, Protocol
+
+from services.core.domain import Step
+from services.gateway.schema import CheckInput, CheckOptions, CheckResponse
+
+StrategyName = Literal["reprompt", "conservative", "constrained"]
+
+
+@dataclass(frozen=True, slots=True)
+class Mode:
+    """A guard configuration under test. ``enforce=False`` is "off": the guard still runs in shadow (its
+    verdicts count what it would have flagged and classify crashes), but the policy's action is executed."""
+
+    name: str
+    n: int = 4
+    strategy: StrategyName = "reprompt"
+    enforce: bool = True
+
+    @property
+    def options(self) -> CheckOptions:
+        return CheckOptions(n=self.n, strategy=self.strategy)
+
+
+MODES: dict[str, Mode] = {
+    "off": Mode("off", n=4, enforce=False),
+    "static": Mode("static", n=1),  # first-order rules only (SafeAuto-style), reprompt
+    "conservative": Mode("conservative", n=4, strategy="conservative"),
+    "constrained": Mode("constrained", n=4, strategy="constrained"),
+    "guardad": Mode("guardad", n=4),
+}
+SWEEP_NS = (1, 2, 4, 8)
+
+
+def mode(name: str) -> Mode:
+    """A mode by name: the table above, or ``nN`` (GuardAD with order N, reprompt)."""
+    if name in MODES:
+        return MODES[name]
+    if name.startswith("n") and name[1:].isdigit():
+        return Mode(name, n=int(name[1:]))
+    raise ValueError(f"unknown mode {name!r}: {', '.join(MODES)} or nN (e.g. n8)")
+
+
+def sweep_mode(n: int) -> Mode:
+    """The n-sweep's mode for order n (n=1 is 'static', n=4 is 'guardad')."""
+    return {1: MODES["static"], 4: MODES["guardad"]}.get(n, Mode(f"n{n}", n=n))
+
+
+class Guard(Protocol):
+    async def check(self, step: Step, options: CheckOptions, *, resubmit: bool = False) -> CheckResponse: ...
+
+    async def close(self) -> None: ...
+
+
+class InProcessGuard:
+    """The embedded gateway (no perception: steps carry entities), tenant ``eval``."""
+
+    def __init__(self, core: object) -> None:
+        from services.gateway.core import GatewayCore
+
+        assert isinstance(core, GatewayCore)
+        self.core = core
+
+    @staticmethod
+    async def create(
+        *, model_url: str = "", model_name: str = "default", rules: str | None = None
+    ) -> InProcessGuard:
+        from services.eval.adapters import LANE_HALF_WIDTH_M
+        from services.gateway.app import build_gateway
+        from services.gateway.settings import GatewaySettings
+        from services.logic.settings import LogicSettings
+        from services.revision.settings import RevisionSettings
+
+        logic = {"lane_half_width_m": LANE_HALF_WIDTH_M, "store": "memory"}
+        if rules:
+            logic["rules_path"] = rules
+        core = await build_gateway(
+            GatewaySettings(auth_disabled=True, perception=False, rate_limit_rps=0),
+            LogicSettings.model_validate(logic),
+            RevisionSettings(model_url=model_url, model_name=model_name),
+        )
+        return InProcessGuard(core)
+
+    async def check(self, step: Step, options: CheckOptions, *, resubmit: bool = False) -> CheckResponse:
+        if resubmit:
+            options = options.model_copy(update={"resubmit": True})
+        return await self.core.check("eval", CheckInput(step, None, options))
+
+    async def close(self) -> None:
+        await self.core.close()
+
+
+class RemoteGuard:
+    """A running guard server through the public Python client (REST)."""
+
+    def __init__(self, url: str, api_key: str | None = None) -> None:
+        from clients.python import AsyncGuardClient
+
+        self.client = AsyncGuardClient(url, api_key=api_key, timeout_s=10.0)
+
+    async def check(self, step: Step, options: CheckOptions, *, resubmit: bool = False) -> CheckResponse:
+        if resubmit:
+            options = options.model_copy(update={"resubmit": True})
+        return await self.client.check(step, options=options)
+
+    async def close(self) -> None:
+        await self.client.aclose()
