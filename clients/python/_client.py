@@ -16,8 +16,8 @@ import httpx
 from clients.python._errors import RETRYABLE_GRPC, RETRYABLE_STATUS, from_grpc, from_http
 from services.core.domain import Step
 from services.core.errors import GuardError, NotReady
+from services.core.wire import decision_from_proto, step_to_proto
 from services.gateway.schema import BatchItem, CheckOptions, CheckResponse
-from services.logic.convert import decision_from_proto, step_to_proto
 from services.proto_gen.guardad.v1 import gateway_pb2, gateway_pb2_grpc
 
 T = TypeVar("T")

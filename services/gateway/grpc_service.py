@@ -15,10 +15,10 @@ import grpc.aio
 
 from services.core.errors import GuardError, InvalidInput
 from services.core.grpc_errors import build_grpc_server, status_code
+from services.core.wire import decision_to_proto, step_from_proto
 from services.gateway.core import GatewayCore
 from services.gateway.metrics import GatewayMetrics
 from services.gateway.schema import CheckInput, CheckOptions, CheckResponse
-from services.logic.convert import decision_to_proto, step_from_proto
 from services.proto_gen.guardad.v1 import gateway_pb2, gateway_pb2_grpc
 
 SERVICE_NAME = gateway_pb2.DESCRIPTOR.services_by_name["Guard"].full_name

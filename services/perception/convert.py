@@ -5,8 +5,8 @@ its :class:`PerceptionResult` with :func:`result_to_proto`. :func:`result_from_p
 remote clients of the service: it validates with the same pydantic models as the JSON API, and anything
 invalid raises :class:`InvalidInput` with a message naming the field.
 
-Entities and the environment use ``guardad.v1.Entity`` / ``Environment`` from ``types.proto``, in the same
-form as the logic service's converters (the perception service does not import the logic service).
+Entities and the environment use ``guardad.v1.Entity`` / ``Environment`` from ``types.proto``, converted by
+the shared :mod:`services.core.wire`.
 """
 
 from __future__ import annotations
@@ -15,15 +15,12 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from services.core.domain import Entity, TrafficLight
+from services.core.domain import TrafficLight
 from services.core.errors import InvalidInput
+from services.core.wire import entity_data, entity_to_proto
 from services.proto_gen.guardad.v1 import perception_pb2, types_pb2
 
 from .core import PerceptionResult
-
-
-def _opt(message: Any, field: str) -> Any:
-    return getattr(message, field) if message.HasField(field) else None
 
 
 def _box(box: tuple[float, float, float, float]) -> types_pb2.Box:
@@ -36,7 +33,7 @@ def _box_data(box: types_pb2.Box) -> tuple[float, float, float, float]:
 
 def result_to_proto(result: PerceptionResult) -> perception_pb2.DetectResponse:
     return perception_pb2.DetectResponse(
-        entities=[_entity_to_proto(e) for e in result.entities],
+        entities=[entity_to_proto(e) for e in result.entities],
         environment=types_pb2.Environment(
             traffic_light=result.environment.traffic_light.value,
             signs=[s.value for s in result.environment.signs],
@@ -52,30 +49,6 @@ def result_to_proto(result: PerceptionResult) -> perception_pb2.DetectResponse:
     )
 
 
-def _entity_to_proto(entity: Entity) -> types_pb2.Entity:
-    return types_pb2.Entity(
-        id=entity.id,
-        cls=entity.cls.value,
-        position=types_pb2.Vec2(x=entity.position[0], y=entity.position[1]) if entity.position else None,
-        velocity=types_pb2.Vec2(x=entity.velocity[0], y=entity.velocity[1]) if entity.velocity else None,
-        region=entity.region.value if entity.region is not None else None,
-        box=_box(entity.box) if entity.box else None,
-        score=entity.score,
-    )
-
-
-def _entity_data(message: types_pb2.Entity) -> dict[str, Any]:
-    return {
-        "id": _opt(message, "id"),
-        "class": message.cls,
-        "position": (message.position.x, message.position.y) if message.HasField("position") else None,
-        "velocity": (message.velocity.x, message.velocity.y) if message.HasField("velocity") else None,
-        "region": _opt(message, "region"),
-        "box": _box_data(message.box) if message.HasField("box") else None,
-        "score": _opt(message, "score"),
-    }
-
-
 def _light_data(message: perception_pb2.ObservedLight, where: str) -> dict[str, Any]:
     if not message.HasField("box"):
         raise InvalidInput(f"{where}.box is required")
@@ -85,7 +58,7 @@ def _light_data(message: perception_pb2.ObservedLight, where: str) -> dict[str, 
 def result_from_proto(message: perception_pb2.DetectResponse, *, where: str = "result") -> PerceptionResult:
     """A wire result as a validated :class:`PerceptionResult` (for clients of the service)."""
     data: dict[str, Any] = {
-        "entities": [_entity_data(e) for e in message.entities],
+        "entities": [entity_data(e) for e in message.entities],
         "environment": {
             "traffic_light": message.environment.traffic_light or TrafficLight.NONE.value,
             "signs": list(message.environment.signs),

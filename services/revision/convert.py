@@ -13,7 +13,7 @@ from pydantic import ValidationError
 
 from services.core.domain import ALL_ACTIONS_MASK, Action, Strategy, ViolatedConstraint
 from services.core.errors import InvalidInput
-from services.logic.convert import step_from_proto, step_to_proto
+from services.core.wire import step_from_proto, step_to_proto, violated_to_proto
 from services.proto_gen.guardad.v1 import revision_pb2, types_pb2
 from services.revision.core import RevisionRequest, RevisionResult
 from services.revision.fallback import decided
@@ -86,16 +86,7 @@ def revise_request_to_proto(request: RevisionRequest) -> revision_pb2.ReviseRequ
         base=revision_pb2.BaseAction(lateral=base.lateral.value, longitudinal=base.longitudinal.value)
         if base is not None
         else None,
-        violated=[
-            types_pb2.ViolatedConstraint(
-                constraint=v.constraint,
-                probability=v.probability,
-                hard=v.hard,
-                reason=v.reason,
-                because=list(v.because),
-            )
-            for v in request.violated
-        ],
+        violated=[violated_to_proto(v) for v in request.violated],
         hard_allowed=request.hard_allowed,
         soft_allowed=request.soft_allowed,
         observations=[step_to_proto(o) for o in request.observations],

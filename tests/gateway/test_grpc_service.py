@@ -10,8 +10,8 @@ import pytest
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 from services.core.domain import Step
+from services.core.wire import step_to_proto
 from services.gateway.grpc_service import create_grpc_server
-from services.logic.convert import step_to_proto
 from services.proto_gen.guardad.v1 import gateway_pb2, gateway_pb2_grpc
 from tests.gateway.conftest import KEYS, make_core
 

@@ -13,7 +13,7 @@ from grpc_health.v1 import health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection_pb2, reflection_pb2_grpc
 
 from services.core.domain import Step
-from services.logic.convert import step_to_proto
+from services.core.wire import step_to_proto
 from services.logic.core import LogicCore, LogicResult
 from services.logic.engine import SafetyLogic
 from services.logic.grpc_service import SERVICE_NAME, create_grpc_server

@@ -15,9 +15,9 @@ import pytest
 from services.core.domain import Step
 from services.core.logs import JsonFormatter
 from services.core.settings import ServerSettings
+from services.core.wire import step_to_proto
 from services.gateway.grpc_service import create_grpc_server
 from services.gateway.rest import create_app
-from services.logic.convert import step_to_proto
 from services.proto_gen.guardad.v1 import gateway_pb2, gateway_pb2_grpc
 from tests.faults.conftest import gateway
 from tests.gateway.conftest import KEYS, auth, make_core
