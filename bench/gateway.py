@@ -45,6 +45,7 @@ ROOT = Path(__file__).resolve().parents[1]
 API_KEY = "bench-key"
 MODEL_CALL_MS = 1360.0
 CONCURRENCY = 32
+WORKERS = 2  # the all-cores run: GUARDAD_WORKERS on this 2-core machine
 SATURATION_S = 4.0
 OPEN_S = 4.0
 RATES = (100, 300, 500)
@@ -102,59 +103,40 @@ async def _bare_payload() -> tuple[bytes, bytes]:
     return response.model_dump_json().encode(), response_to_proto(response).SerializeToString()
 
 
-async def _serve(args: argparse.Namespace) -> None:
+async def serve_bare(server: Any) -> None:
+    """The ceiling: the same server stack (uvicorn + grpc.aio, one loop) answering a fixed decision payload."""
     import grpc
     import grpc.aio
 
     from services.core.server import serve_rest_and_grpc
-    from services.core.settings import ServerSettings
 
-    server = ServerSettings(host="127.0.0.1", port=args.port, grpc_port=args.grpc_port)
-    if args.mode == "bare":
-        rest_payload, grpc_payload = await _bare_payload()
-        app = FastAPI()
+    rest_payload, grpc_payload = await _bare_payload()
+    app = FastAPI()
 
-        @app.post("/v1/guard/check")
-        async def bare(request: Request) -> Response:
-            await request.body()
-            return Response(rest_payload, media_type="application/json")
+    @app.post("/v1/guard/check")
+    async def bare(request: Request) -> Response:
+        await request.body()
+        return Response(rest_payload, media_type="application/json")
 
-        @app.get("/health/ready")
-        async def ready() -> dict[str, str]:
-            return {"status": "ready"}
+    @app.get("/health/ready")
+    async def ready() -> dict[str, str]:
+        return {"status": "ready"}
 
-        def grpc_factory(address: str) -> tuple[grpc.aio.Server, int]:
-            async def check(request: bytes, context: Any) -> bytes:
-                return grpc_payload
+    def grpc_factory(address: str) -> tuple[grpc.aio.Server, int]:
+        async def check(request: bytes, context: Any) -> bytes:
+            return grpc_payload
 
-            handler = grpc.method_handlers_generic_handler(
-                "guardad.v1.Guard", {"Check": grpc.unary_unary_rpc_method_handler(check)}
-            )
-            grpc_server = grpc.aio.server()
-            grpc_server.add_generic_rpc_handlers((handler,))
-            return grpc_server, grpc_server.add_insecure_port(address)
+        handler = grpc.method_handlers_generic_handler(
+            "guardad.v1.Guard", {"Check": grpc.unary_unary_rpc_method_handler(check)}
+        )
+        grpc_server = grpc.aio.server()
+        grpc_server.add_generic_rpc_handlers((handler,))
+        return grpc_server, grpc_server.add_insecure_port(address)
 
-        async def close() -> None:
-            return None
+    async def close() -> None:
+        return None
 
-        await serve_rest_and_grpc("bare", server, app, grpc_factory, close)
-        return
-
-    from functools import partial
-
-    from services.gateway.app import build_gateway
-    from services.gateway.grpc_service import create_grpc_server
-    from services.gateway.rest import create_app
-    from services.gateway.settings import GatewaySettings
-    from services.logic.settings import LogicSettings
-
-    core = await build_gateway(
-        GatewaySettings(api_keys=f"{API_KEY}=bench", perception=args.perception, history_store=args.history),
-        LogicSettings(store="redis", redis_url=args.redis_url, redis_prefix=args.prefix),
-    )
-    await serve_rest_and_grpc(
-        "gateway", server, create_app(server, core), partial(create_grpc_server, core), core.close
-    )
+    await serve_rest_and_grpc("bare", server, app, grpc_factory, close)
 
 
 def serve_main(argv: list[str]) -> int:
@@ -162,26 +144,36 @@ def serve_main(argv: list[str]) -> int:
     parser.add_argument("--mode", choices=["guard", "bare"], default="guard")
     parser.add_argument("--port", type=int, required=True)
     parser.add_argument("--grpc-port", type=int, required=True)
+    parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--redis-url", default="redis://127.0.0.1:6379/0")
     parser.add_argument("--prefix", default="guardad-bench:")
     parser.add_argument("--perception", action="store_true")
     parser.add_argument("--history", default="auto", help="the inspector's history store (auto, off, ...)")
-    parser.add_argument("--loop", choices=["asyncio", "uvloop"], default="asyncio")
     parser.add_argument("--http", choices=["auto", "h11"], default="auto")
     args = parser.parse_args(argv)
     if args.http == "h11":
         sys.modules["httptools"] = None  # type: ignore[assignment]  # uvicorn's "auto" then picks h11
     from services.core.logs import configure_logging
+    from services.core.settings import ServerSettings
+    from services.core.workers import run_workers
+    from services.gateway.app import serve
 
     configure_logging("WARNING")  # the audit records are INFO; a deployment keeps them (see the results)
-    if args.loop == "uvloop":
-        import uvloop
-
-        with asyncio.Runner(loop_factory=uvloop.new_event_loop) as runner:
-            runner.run(_serve(args))
-    else:
-        asyncio.run(_serve(args))
-    return 0
+    server = ServerSettings(host="127.0.0.1", port=args.port, grpc_port=args.grpc_port, workers=args.workers)
+    if args.mode == "bare":
+        return run_workers(server, serve_bare, log_level="WARNING")
+    # The guard as `guardad serve` runs it, configured the way a deployment is: through the environment.
+    os.environ.update(
+        {
+            "GUARDAD_GATEWAY_API_KEYS": f"{API_KEY}=bench",
+            "GUARDAD_GATEWAY_PERCEPTION": "true" if args.perception else "false",
+            "GUARDAD_GATEWAY_HISTORY_STORE": args.history,
+            "GUARDAD_LOGIC_STORE": "redis",
+            "GUARDAD_LOGIC_REDIS_URL": args.redis_url,
+            "GUARDAD_LOGIC_REDIS_PREFIX": args.prefix,
+        }
+    )
+    return run_workers(server, serve, log_level="WARNING")
 
 
 # --- the driver process --------------------------------------------------------------------------------------
@@ -515,15 +507,38 @@ class _Server:
         self.stop()
         raise RuntimeError("bench server did not become ready")
 
+    def _tree(self) -> list[int]:
+        """The server and its worker processes (when it runs several)."""
+        pids = [self.proc.pid]
+        for entry in Path("/proc").iterdir():
+            if entry.name.isdigit():
+                try:
+                    ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+                except (OSError, ValueError):
+                    continue
+                if ppid == self.proc.pid:
+                    pids.append(int(entry.name))
+        return pids
+
     def cpu_s(self) -> float:
-        fields = Path(f"/proc/{self.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
-        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        total = 0
+        for pid in self._tree():
+            try:
+                fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            total += int(fields[11]) + int(fields[12])
+        return total / os.sysconf("SC_CLK_TCK")
 
     def rss_mb(self) -> float:
-        for line in Path(f"/proc/{self.proc.pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return round(int(line.split()[1]) / 1024.0, 1)
-        return 0.0
+        total = 0
+        for pid in self._tree():
+            try:
+                lines = Path(f"/proc/{pid}/status").read_text().splitlines()
+            except OSError:
+                continue
+            total += sum(int(line.split()[1]) for line in lines if line.startswith("VmRSS:"))
+        return round(total / 1024.0, 1)
 
     def stop(self) -> None:
         self.proc.terminate()
@@ -601,6 +616,29 @@ def measure(out_dir: Path, *, quick: bool = False) -> dict[str, Any]:
             results["server_rss_mb"] = guard.rss_mb()
         finally:
             guard.stop()
+        # All cores: GUARDAD_WORKERS=2, nothing pinned (the driver shares the cores with the server).
+        if server_cpus is not None:
+            results["workers"] = WORKERS
+            bare2 = _Server("--mode", "bare", "--workers", str(WORKERS), cpus=None, log=log)
+            try:
+                results["bare_workers"] = {
+                    t: _run_driver(bare2, None, transport=t, duration_s=sat_s, tag=f"b2{tag}")
+                    for t in ("rest", "grpc")
+                }
+            finally:
+                bare2.stop()
+            guard2 = _Server(
+                "--redis-url", url, "--prefix", prefix, "--workers", str(WORKERS), cpus=None, log=log
+            )
+            try:
+                results["guard_workers"] = {}
+                for t in ("rest", "grpc", "stream"):
+                    _run_driver(guard2, None, transport=t, duration_s=0.5, tag=f"w2{tag}{t}")  # warm-up
+                    results["guard_workers"][t] = _run_driver(
+                        guard2, None, transport=t, duration_s=sat_s, tag=f"s2{tag}{t}"
+                    )
+            finally:
+                guard2.stop()
         framed = _Server("--redis-url", url, "--prefix", prefix, "--perception", cpus=server_cpus, log=log)
         try:
             results["frame"] = {}
@@ -644,7 +682,11 @@ def measure(out_dir: Path, *, quick: bool = False) -> dict[str, Any]:
 
 
 def _summary(r: dict[str, Any]) -> dict[str, Any]:
-    best = max(r["rest"]["saturation"]["achieved_rps"], r["grpc"]["saturation"]["achieved_rps"])
+    candidates = {f"{t}, 1 worker": r[t]["saturation"]["achieved_rps"] for t in ("rest", "grpc", "stream")}
+    for t, v in r.get("guard_workers", {}).items():
+        candidates[f"{t}, {r['workers']} workers"] = v["achieved_rps"]
+    best_config = max(candidates, key=candidates.__getitem__)
+    best = candidates[best_config]
     ratios = {
         t: round(r[t]["saturation"]["achieved_rps"] / r["bare"][b]["achieved_rps"], 3)
         for t, b in (("rest", "rest"), ("grpc", "grpc"), ("stream", "grpc"))
@@ -655,8 +697,10 @@ def _summary(r: dict[str, Any]) -> dict[str, Any]:
     errors = sum(
         v["errors"] for t in ("rest", "grpc", "stream") for v in r[t].values() if isinstance(v, dict)
     ) + sum(v["errors"] for t in ("rest", "grpc") for v in r["frame"][t].values())
+    errors += sum(v["errors"] for v in r.get("guard_workers", {}).values())
     return {
         "best_detections_rps": best,
+        "best_detections_config": best_config,
         "ratio_to_bare": ratios,
         "best_p99_at_300_ms": p99_300,
         "best_frame_median_ms": frame_median,
@@ -685,8 +729,28 @@ def _markdown(r: dict[str, Any]) -> str:
                 f"{r[t][f'open_{x}']['achieved_rps']:.0f}: {r[t][f'open_{x}']['median_ms']} / {r[t][f'open_{x}']['p99_ms']}"
                 for x in RATES
             )
-            + f" | {sat['server_cpu']} / {sat['driver_cpu']} |"
+            + f" | {sat['server_cpu']} / {sat['driver_cpu']} | {_cpu_ms(sat)} |"
         )
+    wrows = []
+    for t, label in (("rest", "REST"), ("grpc", "gRPC unary"), ("stream", "gRPC StreamSession")):
+        if t not in r.get("guard_workers", {}):
+            continue
+        sat = r["guard_workers"][t]
+        bare = r["bare_workers"]["rest" if t == "rest" else "grpc"]["achieved_rps"]
+        wrows.append(
+            f"| {label} | {sat['achieved_rps']:.0f} | {bare:.0f} | {sat['achieved_rps'] / bare:.2f} | "
+            f"{sat['median_ms']} / {sat['p99_ms']} | {sat['server_cpu']} / {sat['driver_cpu']} | {_cpu_ms(sat)} | "
+            f"{sat['errors']} / {sat['degraded']} |"
+        )
+    workers_table = (
+        f"\n\nAll cores: `GUARDAD_WORKERS={r['workers']}` (processes sharing the ports with SO_REUSEPORT), nothing "
+        "pinned, so the load driver takes its share of the same two cores; saturation as above.\n\n"
+        "| transport | decisions/s at saturation | bare ceiling req/s (same workers) | ratio | sat. median / p99 ms | "
+        "server / driver CPU | server CPU ms per decision | errors / degraded |\n|---|---|---|---|---|---|---|---|\n"
+        + "\n".join(wrows)
+        if wrows
+        else ""
+    )
     frows = []
     for t, label in (("rest", "REST"), ("grpc", "gRPC unary")):
         one, sat = r["frame"][t]["one_in_flight"], r["frame"][t]["saturation"]
@@ -710,12 +774,13 @@ def _markdown(r: dict[str, Any]) -> str:
         "flight (streams: one step in flight per stream). Fixed loads: open loop, latency from the scheduled send.\n\n"
         "| transport | decisions/s at saturation | bare ceiling req/s | ratio | sat. median / p99 ms | "
         + " | ".join(f"{x} rps: achieved: median / p99 ms" for x in RATES)
-        + " | server / driver CPU |\n|---|---|---|---|---|---|---|---|---|\n"
+        + " | server / driver CPU | server CPU ms per decision |\n|---|---|---|---|---|---|---|---|---|---|\n"
         + "\n".join(rows)
+        + workers_table
         + "\n\nFrame path (640×480 JPEG, in-process perception, one detector thread):\n\n"
         "| transport | decisions/s, 1 in flight | median / p99 ms | decisions/s, 4 in flight | median / p99 ms |\n"
         "|---|---|---|---|---|\n" + "\n".join(frows) + "\n\nTargets:\n\n"
-        f"- ≥ 1,000 decisions/s on the detections path: {s['best_detections_rps']:.0f} — {mark(t['detections_rps_ge_1000'])}\n"
+        f"- ≥ 1,000 decisions/s on the detections path: {s['best_detections_rps']:.0f} ({s['best_detections_config']}) — {mark(t['detections_rps_ge_1000'])}\n"
         f"- ≥ 50% of the bare ceiling: best {max(s['ratio_to_bare'].values()):.0%} — {mark(t['ratio_ge_0.5'])}\n"
         f"- p99 ≤ 20 ms at 300 rps: best {s['best_p99_at_300_ms']} ms — {mark(t['p99_at_300_le_20ms'])}\n"
         f"- frame path median ≤ 40 ms: {s['best_frame_median_ms']} ms — {mark(t['frame_median_le_40ms'])}\n"
@@ -723,6 +788,11 @@ def _markdown(r: dict[str, Any]) -> str:
         f"{s['no_violation_overhead_pct']}% — {mark(t['no_violation_overhead_le_3pct'])}\n"
         f"- errors over the whole run: {s['errors']}\n"
     )
+
+
+def _cpu_ms(sat: dict[str, Any]) -> str:
+    """Server CPU time per decision: the cost of one decision, less sensitive to a noisy machine than rates."""
+    return f"{1000.0 * sat['server_cpu'] / sat['achieved_rps']:.2f}" if sat["achieved_rps"] else "—"
 
 
 def run(out_dir: Path, *, quick: bool = False) -> dict[str, Any]:

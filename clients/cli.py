@@ -101,7 +101,7 @@ async def _remote(args: argparse.Namespace, work: Callable[[Decide], Awaitable[i
         return await work(decide)
 
 
-def _serve(service: str, host: str | None, port: int | None) -> int:
+def _serve(service: str, host: str | None, port: int | None, workers: int | None = None) -> int:
     """Run one server process until it is stopped (Ctrl-C / SIGTERM)."""
     from services.core.logs import configure_logging
     from services.core.settings import ServerSettings
@@ -109,24 +109,36 @@ def _serve(service: str, host: str | None, port: int | None) -> int:
     configure_logging()
     try:
         server = ServerSettings()
-        overrides = {k: v for k, v in {"host": host, "port": port}.items() if v is not None}
+        given = {"host": host, "port": port, "workers": workers}
+        overrides = {k: v for k, v in given.items() if v is not None}
         server = ServerSettings.model_validate({**server.model_dump(), **overrides})
+        from services.core.workers import Serve, check_workers, run_workers
+
+        serve: Serve
         if service == "logic":
             from services.logic.server import serve as serve_logic
 
-            asyncio.run(serve_logic(server))
+            check_workers(server, LogicSettings().store == "redis", " (GUARDAD_LOGIC_STORE=redis)")
+            serve = serve_logic
         elif service == "perception":
-            from services.perception.server import serve as serve_perception
+            from services.perception.server import serve_settings as serve_perception
 
-            asyncio.run(serve_perception(server.host, server.port, server.grpc_port))
+            serve = serve_perception
         elif service == "revision":
             from services.revision.server import serve as serve_revision
 
-            asyncio.run(serve_revision(server))
+            serve = serve_revision
         else:  # gateway / all: the gateway, with every part in process unless a *_TARGET names a remote one
             from services.gateway.app import serve as serve_gateway
+            from services.gateway.app import state_is_shared
 
-            asyncio.run(serve_gateway(server))
+            check_workers(
+                server,
+                state_is_shared(),
+                " (GUARDAD_LOGIC_STORE=redis or a remote logic service, and an inspector history in Redis or off)",
+            )
+            serve = serve_gateway
+        return run_workers(server, serve)
     except (GuardError, ValidationError) as exc:
         print(f"guardad: {exc}", file=sys.stderr)
         return 2
@@ -209,7 +221,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return eval_main(args_list[1:])
     parser = argparse.ArgumentParser(prog="guardad", description="GuardAD safety guard for driving MLLMs.")
     sub = parser.add_subparsers(dest="command", required=True)
-    sub.add_parser("eval", help="closed-loop evaluation in highway-env (guardad eval --help)", add_help=False)
+    sub.add_parser(
+        "eval", help="closed-loop evaluation in highway-env and SUMO (guardad eval --help)", add_help=False
+    )
     rp = sub.add_parser("replay", help="decide the steps of a JSONL file, in process or against a server")
     rp.add_argument("file", help="JSONL file of steps, '-' for standard input")
     rp.add_argument("--rules", type=Path, help="rule file, in process (default: the shipped rule set)")
@@ -225,9 +239,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     sv.add_argument("--host", help="interface to bind (default GUARDAD_HOST or 127.0.0.1)")
     sv.add_argument("--port", type=int, help="port (default GUARDAD_PORT or 8080)")
+    sv.add_argument(
+        "--workers", type=int, help="server processes sharing the ports (default GUARDAD_WORKERS or 1)"
+    )
     args = parser.parse_args(args_list)
     if args.command == "serve":
-        return _serve(args.service, args.host, args.port)
+        return _serve(args.service, args.host, args.port, args.workers)
     if args.command == "check":
         return _check(args)
     return _replay(args)

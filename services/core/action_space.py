@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 from services.core.domain import ACTION_COUNT, ALL_ACTIONS_MASK, LATERALS, LONGITUDINALS, Action, Lateral
 
 _LON = len(LONGITUDINALS)
@@ -51,6 +53,7 @@ def most_conservative(mask: int, base: Action | None) -> Action:
     raise AssertionError("unreachable: mask is non-empty")
 
 
+@functools.lru_cache(maxsize=4096)  # a pure function of the mask, on every violation's prompt
 def describe(mask: int) -> str:
     """Plain words for an allowed set, e.g. 'stop or decelerate', for prompts and reasons."""
     acts = actions_in(mask)

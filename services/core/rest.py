@@ -7,7 +7,7 @@ from collections.abc import Awaitable, Callable
 from http import HTTPStatus
 from typing import Any
 
-from fastapi import FastAPI, Request
+from fastapi import FastAPI, Request, Response
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel
@@ -71,6 +71,13 @@ def _error_name(status: int) -> str:
 def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
     """The ``responses=`` of a route that may answer with these error statuses (all with :class:`ErrorBody`)."""
     return {code: {"model": ErrorBody, "description": HTTPStatus(code).phrase} for code in codes}
+
+
+def model_response(model: BaseModel) -> Response:
+    """``model`` as a JSON response, serialised once by pydantic-core. A route returning a model instead has
+    FastAPI validate it again and encode it through the stdlib json (a measured share of a decision's CPU);
+    the route's ``response_model`` still documents the body."""
+    return Response(model.model_dump_json(by_alias=True), media_type="application/json")
 
 
 def _validation_detail(exc: RequestValidationError) -> list[dict[str, object]]:

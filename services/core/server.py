@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import socket
 import sys
 from collections.abc import Awaitable, Callable
 
@@ -28,8 +29,22 @@ async def serve_rest_and_grpc(
         print(f"guardad {name}: gRPC on {server.host}:{grpc_port}", file=sys.stderr, flush=True)
         rest = uvicorn.Server(uvicorn.Config(app, host=server.host, port=server.port, log_level="info"))
         try:
-            await rest.serve()
+            await rest.serve(sockets=rest_sockets(server))
         finally:
             await grpc_server.stop(1.0)
     finally:
         await close()
+
+
+def rest_sockets(server: ServerSettings) -> list[socket.socket] | None:
+    """The HTTP listening socket, bound with SO_REUSEPORT when several workers share the port (gRPC servers
+    set it by default on Linux); None for one worker (uvicorn binds as usual)."""
+    if server.workers == 1:
+        return None
+    family = socket.AF_INET6 if ":" in server.host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+    sock.bind((server.host.strip("[]"), server.port))
+    sock.set_inheritable(True)
+    return [sock]

@@ -81,6 +81,18 @@ async def build_gateway(
     )
 
 
+def state_is_shared(gateway: GatewaySettings | None = None, logic: LogicSettings | None = None) -> bool:
+    """Whether every worker process would see the same sessions: the windows in Redis (or in a remote logic
+    service) and the inspector's history in Redis (or off)."""
+    gateway = gateway or GatewaySettings()
+    logic = logic or LogicSettings()
+    windows_shared = bool(gateway.logic_target) or logic.store == "redis"
+    history = gateway.history_store
+    if history == "auto":
+        history = "redis" if logic.store == "redis" else "memory"
+    return windows_shared and history != "memory"
+
+
 async def serve(server: ServerSettings) -> None:
     """The gateway: REST on ``server.port`` and gRPC on ``server.grpc_port`` until stopped."""
     core = await build_gateway()

@@ -20,6 +20,7 @@ updates the tenant's index (another slot in a Cluster).
 from __future__ import annotations
 
 import asyncio
+import hashlib
 import json
 import logging
 import struct
@@ -27,7 +28,7 @@ import threading
 import time
 from abc import ABC, abstractmethod
 from collections import OrderedDict, deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, NoReturn
 
@@ -41,6 +42,7 @@ from redis.backoff import NoBackoff
 from services.core.domain import Decision, Entity, Step
 from services.core.errors import InvalidInput, NotReady
 from services.logic.store.base import SessionKey
+from services.logic.store.resp import PipelinedRedis, RespError, RespUnavailable
 from services.perception.scene import ObservedLight
 
 log = logging.getLogger("guardad.inspector")
@@ -154,6 +156,15 @@ class HistoryLimits:
 Deliver = Callable[[SessionKey, HistoryEntry], None]
 
 
+@dataclass(frozen=True, slots=True)
+class HistoryRecord:
+    """One decision to record: its tenant, the entry, and its frame (if the step brought one)."""
+
+    tenant: str
+    entry: HistoryEntry
+    frame: StoredFrame | None
+
+
 class DecisionHistory(ABC):
     """Recent decisions, frames and per-tenant session index. Backend failures raise NotReady.
 
@@ -168,6 +179,20 @@ class DecisionHistory(ABC):
     @abstractmethod
     async def record(self, tenant: str, entry: HistoryEntry, frame: StoredFrame | None) -> None:
         """Append ``entry`` (and its frame) to its session, trim, refresh the TTL, update the index."""
+
+    async def record_many(self, records: Sequence[HistoryRecord]) -> list[Exception | None]:
+        """Record several entries in order; one outcome per record (None, or the error it got).
+
+        A backend that does I/O overrides this to write them in one round trip."""
+        outcomes: list[Exception | None] = []
+        for r in records:
+            try:
+                await self.record(r.tenant, r.entry, r.frame)
+            except Exception as exc:
+                outcomes.append(exc)
+            else:
+                outcomes.append(None)
+        return outcomes
 
     @abstractmethod
     async def decisions(self, tenant: str, session: str, limit: int) -> list[HistoryEntry]:
@@ -309,6 +334,7 @@ _UNAVAILABLE: tuple[type[BaseException], ...] = (
     rx.OutOfMemoryError,
     rx.TryAgainError,
     OSError,
+    RespUnavailable,
 )
 
 # KEYS: decisions, frames, summary. ARGV: entry JSON, max_decisions, ttl ms, seq, packed frame ('' = none),
@@ -338,22 +364,37 @@ redis.call('PUBLISH', ARGV[12], ARGV[1])
 return 1
 """
 
-# KEYS: the tenant's index. ARGV: session id, now (unix s), ttl s, max sessions. Returns the sessions pushed
-# out of the index (their history is then deleted by the caller).
+# KEYS: the tenant's index. ARGV: now (unix s), ttl s, max sessions, then the session ids written (all at
+# once, so a batch never pushes out a session it just wrote unless it wrote more than the cap). Returns the
+# sessions pushed out of the index (their history is then deleted by the caller).
 _INDEX_LUA = """
-local now = tonumber(ARGV[2])
-redis.call('ZADD', KEYS[1], now, ARGV[1])
-redis.call('ZREMRANGEBYSCORE', KEYS[1], '-inf', '(' .. (now - tonumber(ARGV[3])))
+local now = tonumber(ARGV[1])
+for i = 4, #ARGV do
+  redis.call('ZADD', KEYS[1], now, ARGV[i])
+end
+redis.call('ZREMRANGEBYSCORE', KEYS[1], '-inf', '(' .. (now - tonumber(ARGV[2])))
 local size = redis.call('ZCARD', KEYS[1])
-local keep = tonumber(ARGV[4])
+local keep = tonumber(ARGV[3])
 local evicted = {}
 if size > keep then
   evicted = redis.call('ZRANGE', KEYS[1], 0, size - keep - 1)
   redis.call('ZREMRANGEBYRANK', KEYS[1], 0, size - keep - 1)
 end
-redis.call('PEXPIRE', KEYS[1], math.floor(tonumber(ARGV[3]) * 1000))
+redis.call('PEXPIRE', KEYS[1], math.floor(tonumber(ARGV[2]) * 1000))
 return evicted
 """
+
+
+@dataclass(frozen=True, slots=True)
+class _Script:
+    source: str
+
+    @property
+    def sha(self) -> str:
+        return hashlib.sha1(self.source.encode()).hexdigest()  # noqa: S324 - Redis names scripts by SHA-1
+
+
+_RECORD, _INDEX = _Script(_RECORD_LUA), _Script(_INDEX_LUA)
 
 # A packed frame: len(overlay JSON):u32 | overlay JSON | image (possibly empty)
 _OVERLAY_LEN = struct.Struct(">I")
@@ -366,15 +407,21 @@ class RedisDecisionHistory(DecisionHistory):
     background = True
 
     def __init__(
-        self, client: Redis, limits: HistoryLimits | None = None, *, prefix: str = "guardad:"
+        self,
+        client: Redis,
+        limits: HistoryLimits | None = None,
+        *,
+        prefix: str = "guardad:",
+        fast: PipelinedRedis | None = None,
     ) -> None:
         super().__init__(limits or HistoryLimits())
         if "{" in prefix or "}" in prefix:
             raise InvalidInput(f"key prefix must not contain braces (they delimit the hash tag): {prefix!r}")
         self._client = client
         self._prefix = prefix
-        self._record_script = client.register_script(_RECORD_LUA)
-        self._index_script = client.register_script(_INDEX_LUA)
+        self._registered = {s.source: client.register_script(s.source) for s in (_RECORD, _INDEX)}
+        # The record path's own pipelined connection (plain redis:// URLs); reads and pub/sub use redis-py.
+        self._fast = fast
         self._pubsub: PubSub | None = None
         self._reader: asyncio.Task[None] | None = None
         self._deliver: Deliver | None = None
@@ -397,7 +444,8 @@ class RedisDecisionHistory(DecisionHistory):
             socket_connect_timeout=timeout_s,
             retry=Retry(NoBackoff(), 0),
         )
-        return cls(Redis.from_pool(pool), limits, prefix=prefix)
+        fast = PipelinedRedis.from_url(url, timeout_s=timeout_s)
+        return cls(Redis.from_pool(pool), limits, prefix=prefix, fast=fast)
 
     def key(self, tenant: str, session: str, part: str) -> str:
         return f"{self._prefix}{SessionKey(tenant, session).hash_tag}:inspector:{part}"
@@ -407,39 +455,87 @@ class RedisDecisionHistory(DecisionHistory):
         return f"{self._prefix}{tag}}}:inspector:sessions"
 
     async def record(self, tenant: str, entry: HistoryEntry, frame: StoredFrame | None) -> None:
-        limits, d = self.limits, entry.decision
-        session = d.session_id
-        packed = b""
-        if frame is not None:
-            overlay = frame.overlay.model_dump_json(by_alias=True).encode()
-            packed = _OVERLAY_LEN.pack(len(overlay)) + overlay + (frame.image or b"")
+        (outcome,) = await self.record_many([HistoryRecord(tenant, entry, frame)])
+        if outcome is not None:
+            raise outcome
+
+    async def record_many(self, records: Sequence[HistoryRecord]) -> list[Exception | None]:
+        """All records in one pipelined round trip (in order), then one index update per session."""
+        if not records:
+            return []
+        limits = self.limits
         ttl_ms = max(1, round(limits.ttl_s * 1000))
+        commands: list[tuple[_Script, list[str], list[Any]]] = []
+        touched: dict[str, dict[str, None]] = {}  # tenant -> sessions written, in order
+        for r in records:
+            entry, d = r.entry, r.entry.decision
+            session = d.session_id
+            touched.setdefault(r.tenant, {})[session] = None
+            packed = b""
+            if r.frame is not None:
+                overlay = r.frame.overlay.model_dump_json(by_alias=True).encode()
+                packed = _OVERLAY_LEN.pack(len(overlay)) + overlay + (r.frame.image or b"")
+            keys = [self.key(r.tenant, session, p) for p in ("decisions", "frames", "summary")]
+            args: list[Any] = [
+                entry.model_dump_json(by_alias=True),
+                limits.max_decisions,
+                ttl_ms,
+                entry.seq,
+                packed,
+                limits.max_frames,
+                int(d.violation),
+                int(d.revised),
+                int(entry.fallback_reason is not None),
+                int(d.degraded),
+                repr(entry.at),
+                self.key(r.tenant, session, "events"),
+            ]
+            commands.append((_RECORD, keys, args))
+        now = repr(time.time())
+        for tenant, sessions in touched.items():
+            commands.append(
+                (_INDEX, [self._index_key(tenant)], [now, limits.ttl_s, limits.max_sessions, *sessions])
+            )
         try:
-            await self._record_script(
-                keys=[self.key(tenant, session, p) for p in ("decisions", "frames", "summary")],
-                args=[
-                    entry.model_dump_json(by_alias=True),
-                    limits.max_decisions,
-                    ttl_ms,
-                    entry.seq,
-                    packed,
-                    limits.max_frames,
-                    int(d.violation),
-                    int(d.revised),
-                    int(entry.fallback_reason is not None),
-                    int(d.degraded),
-                    repr(entry.at),
-                    self.key(tenant, session, "events"),
-                ],
-            )
-            evicted: list[bytes] = await self._index_script(
-                keys=[self._index_key(tenant)],
-                args=[session, repr(time.time()), limits.ttl_s, limits.max_sessions],
-            )
-            for old in evicted:
-                await self.forget(tenant, old.decode())
+            replies = await self._run_scripts(commands)
         except _UNAVAILABLE as exc:
-            _unavailable("record", exc)
+            error = NotReady(f"inspector history unavailable (record): {type(exc).__name__}: {exc}")
+            return [error for _ in records]
+        outcomes: list[Exception | None] = [
+            reply if isinstance(reply, Exception) else None for reply in replies[: len(records)]
+        ]
+        for tenant, evicted in zip(touched, replies[len(records) :], strict=True):
+            if isinstance(evicted, Exception):
+                continue  # the index is refreshed by the session's next record
+            for old in evicted:
+                try:
+                    await self.forget(tenant, old.decode())
+                except NotReady:
+                    break
+        return outcomes
+
+    async def _run_scripts(self, commands: list[tuple[_Script, list[str], list[Any]]]) -> list[Any]:
+        """EVALSHA each command in one round trip; an error reply comes back in its command's place."""
+        if self._fast is None:
+            pipe = self._client.pipeline(transaction=False)
+            for script, keys, args in commands:
+                # With a pipeline as the client this only queues EVALSHA (scripts are loaded on execute).
+                await self._registered[script.source](keys=keys, args=args, client=pipe)
+            replies: list[Any] = await pipe.execute(raise_on_error=False)
+            return replies
+
+        def evalsha(c: tuple[_Script, list[str], list[Any]]) -> tuple[Any, ...]:
+            return ("EVALSHA", c[0].sha, len(c[1]), *c[1], *c[2])
+
+        replies = await self._fast.execute_many([evalsha(c) for c in commands])
+        missing = [i for i, r in enumerate(replies) if isinstance(r, RespError) and r.code == "NOSCRIPT"]
+        if missing:  # the server lost its scripts (restart, failover): those commands did not run
+            for script in (_RECORD, _INDEX):
+                await self._fast.execute("SCRIPT", "LOAD", script.source)
+            again = await self._fast.execute_many([evalsha(commands[i]) for i in missing])
+            for i, reply in zip(missing, again, strict=True):
+                replies[i] = reply
+        return replies
 
     async def decisions(self, tenant: str, session: str, limit: int) -> list[HistoryEntry]:
         try:
@@ -568,6 +664,8 @@ class RedisDecisionHistory(DecisionHistory):
         if self._pubsub is not None:
             await self._pubsub.aclose()
         await self._client.aclose()
+        if self._fast is not None:
+            await self._fast.close()
 
 
 def _unavailable(op: str, exc: BaseException) -> NoReturn:

@@ -21,6 +21,7 @@ from services.gateway.history import (
     FrameOverlay,
     HistoryEntry,
     HistoryLimits,
+    HistoryRecord,
     MemoryDecisionHistory,
     RedisDecisionHistory,
     StepSummary,
@@ -36,7 +37,7 @@ from services.perception import PerceptionResult
 
 log = logging.getLogger("guardad.inspector")
 
-_BATCH = 64  # queued records written concurrently (different sessions), in order within a session
+_BATCH = 256  # queued records written per round trip (in order)
 
 
 @dataclass(slots=True, eq=False)
@@ -61,13 +62,6 @@ class Subscriber:
         self.queue.put_nowait(entry)
 
 
-@dataclass(frozen=True, slots=True)
-class _Record:
-    tenant: str
-    entry: HistoryEntry
-    frame: StoredFrame | None
-
-
 @dataclass(slots=True)
 class _Hub:
     subscribers: dict[SessionKey, set[Subscriber]] = field(default_factory=dict)
@@ -89,7 +83,7 @@ class Inspector:
         self.metrics = metrics
         self.heartbeat_s = heartbeat_s
         self._subscriber_queue = subscriber_queue
-        self._queue: asyncio.Queue[_Record] = asyncio.Queue(maxsize=queue_size)
+        self._queue: asyncio.Queue[HistoryRecord] = asyncio.Queue(maxsize=queue_size)
         self._worker: asyncio.Task[None] | None = None
         self._hub = _Hub()
         self._store_delivers: bool | None = None  # known once started
@@ -152,7 +146,7 @@ class Inspector:
                 decision=response,
             )
             stored = None if frame is None else self._frame(step, response.seq, frame, perception)
-            record = _Record(tenant, entry, stored)
+            record = HistoryRecord(tenant, entry, stored)
             if self.history.background:
                 self._enqueue(record)
             else:
@@ -178,7 +172,7 @@ class Inspector:
         )
         return StoredFrame(overlay, image if keep else None)
 
-    def _enqueue(self, record: _Record) -> None:
+    def _enqueue(self, record: HistoryRecord) -> None:
         try:
             self._queue.put_nowait(record)
         except asyncio.QueueFull:
@@ -189,25 +183,19 @@ class Inspector:
 
     async def _drain(self) -> None:
         while not self._queue.empty():
-            batch: list[_Record] = []
+            batch: list[HistoryRecord] = []
             while len(batch) < _BATCH and not self._queue.empty():
                 batch.append(self._queue.get_nowait())
-            by_session: dict[SessionKey, list[_Record]] = {}
-            for r in batch:
-                by_session.setdefault(SessionKey(r.tenant, r.entry.decision.session_id), []).append(r)
-            await asyncio.gather(*(self._write(records) for records in by_session.values()))
-            for _ in batch:
-                self._queue.task_done()
-
-    async def _write(self, records: list[_Record]) -> None:
-        for r in records:
             try:
-                await self.history.record(r.tenant, r.entry, r.frame)
-            except Exception as exc:
-                self._failed("error", exc)
-                continue
-            if not self._store_delivers:
-                self._publish(SessionKey(r.tenant, r.entry.decision.session_id), r.entry)
+                outcomes = await self.history.record_many(batch)
+            except Exception as exc:  # a backend bug: count it, keep draining
+                outcomes = [exc for _ in batch]
+            for r, outcome in zip(batch, outcomes, strict=True):
+                if outcome is not None:
+                    self._failed("error", outcome)
+                elif not self._store_delivers:
+                    self._publish(SessionKey(r.tenant, r.entry.decision.session_id), r.entry)
+                self._queue.task_done()
 
     def _failed(self, reason: str, exc: BaseException | None) -> None:
         self.metrics.inspector_failures.labels(reason).inc()

@@ -9,7 +9,13 @@ from fastapi import FastAPI, Header, Path, Response
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from services.core.rest import BodySizeLimit, add_health_routes, error_responses, install_error_handlers
+from services.core.rest import (
+    BodySizeLimit,
+    add_health_routes,
+    error_responses,
+    install_error_handlers,
+    model_response,
+)
 from services.core.settings import ServerSettings
 from services.gateway.core import GatewayCore
 from services.gateway.inspector_rest import add_inspector_routes
@@ -47,17 +53,16 @@ def create_app(settings: ServerSettings, core: GatewayCore) -> FastAPI:
         return Response(generate_latest(core.metrics.registry), media_type=CONTENT_TYPE_LATEST)
 
     @app.post("/v1/guard/check", response_model=CheckResponse, responses=CHECK_ERRORS)
-    async def check(request: CheckRequest, authorization: Authorization = None) -> CheckResponse:
+    async def check(request: CheckRequest, authorization: Authorization = None) -> Response:
         tenant = core.authenticate(authorization)
-        return await core.check(tenant, request.as_input(core.settings.max_frame_b64_bytes))
+        return model_response(await core.check(tenant, request.as_input(core.settings.max_frame_b64_bytes)))
 
     @app.post("/v1/guard/check:batch", response_model=BatchResponse, responses=BATCH_ERRORS)
-    async def check_batch(request: BatchRequest, authorization: Authorization = None) -> BatchResponse:
+    async def check_batch(request: BatchRequest, authorization: Authorization = None) -> Response:
         tenant = core.authenticate(authorization)
         limit = core.settings.max_frame_b64_bytes
-        return BatchResponse(
-            results=await core.check_batch(tenant, [r.as_input(limit) for r in request.steps])
-        )
+        results = await core.check_batch(tenant, [r.as_input(limit) for r in request.steps])
+        return model_response(BatchResponse(results=results))
 
     @app.post("/v1/sessions/{session_id}:reset", responses=RESET_ERRORS)
     async def reset(session_id: SessionId, authorization: Authorization = None) -> dict[str, bool]:

@@ -71,11 +71,17 @@ class CheckRequest(Step):
     options: CheckOptions = CheckOptions()
 
     def as_step(self) -> Step:
-        return Step.model_validate(self.model_dump(exclude={"frame", "options"}, by_alias=True))
+        # The fields were validated as this model's (a Step subclass): copy them over, don't validate again.
+        return Step.model_construct(
+            self.model_fields_set & _STEP_FIELDS, **{name: getattr(self, name) for name in _STEP_FIELDS}
+        )
 
     def as_input(self, max_frame_b64_bytes: int) -> CheckInput:
         frame = self.frame.decode(max_frame_b64_bytes) if self.frame is not None else None
         return CheckInput(self.as_step(), frame, self.options)
+
+
+_STEP_FIELDS = frozenset(Step.model_fields)
 
 
 class CheckResponse(Decision):

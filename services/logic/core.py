@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import hashlib
 import time
+from collections import OrderedDict
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, replace
 
@@ -80,6 +81,47 @@ class WindowEntry:
     decision: Decision
 
 
+@dataclass(frozen=True, slots=True)
+class _Window:
+    """A session's window as this process last wrote it: the stored steps and their decoded records."""
+
+    stored: tuple[StoredStep, ...]
+    history: tuple[StepRecord, ...]
+
+
+class WindowCache:
+    """The windows this process wrote last, least recently used evicted past ``max_sessions``.
+
+    Only an optimisation: a cached window is used for a step after its last seq, and the append that
+    follows carries the cached last step (seq and digest) as its expectation, so if anything else wrote
+    the session meanwhile (another replica, a reset, expiry, a Redis restart) the store answers RACED and
+    the step is decided again on a fresh read. Replays and older seqs always read the store."""
+
+    def __init__(self, max_sessions: int) -> None:
+        self.max_sessions = max_sessions
+        self._windows: OrderedDict[SessionKey, _Window] = OrderedDict()
+
+    def get(self, key: SessionKey) -> _Window | None:
+        window = self._windows.get(key)
+        if window is not None:
+            self._windows.move_to_end(key)
+        return window
+
+    def put(self, key: SessionKey, window: _Window) -> None:
+        if self.max_sessions <= 0:
+            return
+        self._windows[key] = window
+        self._windows.move_to_end(key)
+        while len(self._windows) > self.max_sessions:
+            self._windows.popitem(last=False)
+
+    def drop(self, key: SessionKey) -> None:
+        self._windows.pop(key, None)
+
+    def __len__(self) -> int:
+        return len(self._windows)
+
+
 def step_digest(step: Step) -> str:
     """Content hash of a step as sent (canonical JSON), so retries can be recognised."""
     return _digest(step.model_dump_json())
@@ -121,6 +163,7 @@ class LogicCore:
             )
         )
         self.metrics = metrics or LogicMetrics()
+        self.windows = WindowCache(self.settings.window_cache_sessions)
 
     @classmethod
     def from_settings(cls, settings: LogicSettings, *, metrics: LogicMetrics | None = None) -> LogicCore:
@@ -136,21 +179,31 @@ class LogicCore:
         key = SessionKey(tenant, step.session_id)
         step_json = step.model_dump_json()
         digest = _digest(step_json)
+        cached = self.windows.get(key)
+        if cached is not None and cached.stored and step.seq <= cached.stored[-1].seq:
+            cached = None  # a retry or an older seq: only the store can say which
         for _ in range(_MAX_RACES):
-            try:
-                stored = await self.store.read(key)
-            except NotReady:
-                return self._degraded(step, order)
-            for entry in stored:
-                if entry.seq == step.seq:
-                    return self._replay(entry, digest, step)
-            if stored and step.seq < stored[-1].seq:
-                self.metrics.rejected.labels("stale").inc()
-                raise Conflict(
-                    f"session {step.session_id!r}: seq {step.seq} is older than the last step's seq {stored[-1].seq}"
-                )
-            history = [StepRecord.from_bytes(entry.record) for entry in stored]
-            assessment, decision = self._decide(step, history, order)
+            if cached is not None:
+                stored, history = cached.stored, cached.history
+                self.metrics.window_cache.labels("hit").inc()
+            else:
+                try:
+                    stored = tuple(await self.store.read(key))
+                except NotReady:
+                    self.windows.drop(key)
+                    return self._degraded(step, order)
+                for entry in stored:
+                    if entry.seq == step.seq:
+                        return self._replay(entry, digest, step)
+                if stored and step.seq < stored[-1].seq:
+                    self.metrics.rejected.labels("stale").inc()
+                    raise Conflict(
+                        f"session {step.session_id!r}: seq {step.seq} is older than the last step's seq {stored[-1].seq}"
+                    )
+                history = tuple(StepRecord.from_bytes(entry.record) for entry in stored)
+                self.metrics.window_cache.labels("miss").inc()
+            cached = None  # a second pass (RACED) reads the store
+            assessment, decision = self._decide(step, list(history), order)
             verdict = Verdict(
                 step,
                 decision,
@@ -167,14 +220,20 @@ class LogicCore:
                     key,
                     candidate,
                     expected_last_seq=stored[-1].seq if stored else None,
+                    expected_last_digest=stored[-1].digest if stored else None,
                     max_len=self.settings.window_length,
                     ttl_s=self.settings.session_ttl_s,
                 )
             except NotReady:
+                self.windows.drop(key)
                 return self._degraded(step, order)
             if result.status is AppendStatus.APPENDED:
+                # The store held exactly ``stored`` before this append (it checked), so this is its window now.
+                keep = self.settings.window_length
+                self.windows.put(key, _Window((*stored, candidate)[-keep:], (*history, record)[-keep:]))
                 self.metrics.decisions.labels("violation" if decision.violation else "ok").inc()
                 return LogicResult(decision, verdict, replayed=False, degraded=False)
+            self.windows.drop(key)
             if result.status is AppendStatus.DUPLICATE and result.existing is not None:
                 return self._replay(result.existing, digest, step)
             if result.status is AppendStatus.SEQ_CONFLICT:
@@ -245,7 +304,9 @@ class LogicCore:
 
     async def reset(self, tenant: str, session_id: str) -> bool:
         """Forget a session's window; True if there was one."""
-        return await self.store.reset(SessionKey(tenant, session_id))
+        key = SessionKey(tenant, session_id)
+        self.windows.drop(key)
+        return await self.store.reset(key)
 
     async def window(self, tenant: str, session_id: str) -> list[WindowEntry]:
         """The stored steps of a session, oldest first."""

@@ -23,6 +23,8 @@ from services.logic.mln import CompiledMLN, Inference, Window
 from services.logic.rules import RuleSet, parse_rules
 from services.logic.settings import LogicSettings
 
+_STATE_MEMO = 4096  # distinct Zhat_t states kept as response objects (see SafetyLogic.constraint_states)
+
 
 @dataclass(frozen=True, slots=True)
 class StepRecord:
@@ -134,10 +136,8 @@ class Assessment:
     def state(self) -> tuple[ConstraintState, ...]:
         """Zhat_t: every constraint's marginal and whether it is active."""
         if self._state is None:
-            names = self._logic.constraint_names
-            self._state = tuple(
-                ConstraintState.model_construct(constraint=name, probability=round(p, 6), active=on)
-                for name, p, on in zip(names, self.marginals, self.active, strict=True)
+            self._state = self._logic.constraint_states(
+                tuple(round(p, 6) for p in self.marginals), self.active
             )
         return self._state
 
@@ -156,6 +156,8 @@ class SafetyLogic:
         self.rules = rules
         self.mln = CompiledMLN(rules, max_component_atoms=self.settings.max_component_atoms)
         self.thresholds = features.CueThresholds.from_settings(self.settings)
+        self._states: dict[tuple[tuple[float, ...], tuple[bool, ...]], tuple[ConstraintState, ...]] = {}
+        self._z_ids: dict[tuple[str, ...], frozenset[int]] = {}  # Z_t names of a stored step -> indices
         self._decls = rules.constraints
         self._activation = tuple(
             c.threshold if c.threshold is not None else self.settings.activation_threshold
@@ -169,6 +171,22 @@ class SafetyLogic:
     @property
     def constraint_names(self) -> tuple[str, ...]:
         return self.mln.constraint_names
+
+    def constraint_states(
+        self, probabilities: tuple[float, ...], active: tuple[bool, ...]
+    ) -> tuple[ConstraintState, ...]:
+        """Zhat_t as response objects. Scenes repeat from step to step, and so do their states: the (frozen)
+        objects are memoised, a bounded number, since building them is a measured share of a decision."""
+        key = (probabilities, active)
+        states = self._states.get(key)
+        if states is None:
+            if len(self._states) >= _STATE_MEMO:
+                self._states.clear()
+            states = self._states[key] = tuple(
+                ConstraintState.model_construct(constraint=name, probability=p, active=on)
+                for name, p, on in zip(self.constraint_names, probabilities, active, strict=True)
+            )
+        return states
 
     def assess(
         self,
@@ -308,8 +326,14 @@ class SafetyLogic:
         return {o.track: self.mln.literal_mask(o) for o in record.entities}
 
     def _z_indices(self, record: StepRecord) -> frozenset[int]:
-        index = self.mln.index
-        return frozenset(index[name] for name in record.z if name in index)
+        ids = self._z_ids.get(record.z)
+        if ids is None:
+            index = self.mln.index
+            ids = frozenset(index[name] for name in record.z if name in index)
+            if len(self._z_ids) >= _STATE_MEMO:
+                self._z_ids.clear()
+            self._z_ids[record.z] = ids
+        return ids
 
 
 def load_rules(path: Path, settings: LogicSettings | None = None) -> RuleSet:

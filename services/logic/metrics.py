@@ -33,6 +33,12 @@ class LogicMetrics:
             ["reason"],
             registry=reg,
         )
+        self.window_cache = Counter(
+            "guardad_logic_window_cache",
+            "Steps decided on this process's cached window (hit) or after a store read (miss).",
+            ["result"],
+            registry=reg,
+        )
         self.logic_seconds = Histogram(
             "guardad_logic_seconds",
             "Time to track, ground and infer one step.",

@@ -90,6 +90,12 @@ class _Component:
     atoms: tuple[int, ...]
     assignments: npt.NDArray[np.float64]  # (2^m, m) of 0/1
     formulas: list[tuple[int, npt.NDArray[np.float64], npt.NDArray[np.bool_]]]  # formula, row sat, row unsat
+    # (unary potentials, clamps, ground counts) -> (marginals, MAP) of the atoms: the enumeration's result
+    # depends on nothing else, and scenes repeat from step to step (bounded, cleared when full).
+    memo: dict[
+        tuple[tuple[float, ...], tuple[bool, ...], tuple[int, ...]],
+        tuple[tuple[float, ...], tuple[bool, ...]],
+    ] = field(default_factory=dict)
 
 
 class CompiledMLN:
@@ -410,32 +416,56 @@ class CompiledMLN:
         map_state: list[bool],
         support: list[list[tuple[int, str | None, int]]],
     ) -> None:
-        rows = comp.assignments
-        scores = rows @ np.array([unary[a] for a in comp.atoms], dtype=np.float64)
-        feasible = np.ones(rows.shape[0], dtype=bool)
-        for j, a in enumerate(comp.atoms):
-            if clamp[a]:
-                feasible &= rows[:, j] == 1.0
-        for fi, sat, unsat in comp.formulas:
+        counts = []
+        for fi, _, _ in comp.formulas:
             f = self.formulas[fi]
             groundings = self._ground_count(f, window)
-            if not groundings:
+            counts.append(len(groundings))
+            if groundings and f.weight > 0 and f.source.head is not None and not f.source.head.negated:
+                support[f.atoms[-1]].extend((fi, tr, lag) for tr, lag in groundings)
+        key = (
+            tuple(unary[a] for a in comp.atoms),
+            tuple(clamp[a] for a in comp.atoms),
+            tuple(counts),
+        )
+        result = comp.memo.get(key)
+        if result is None:
+            result = self._enumerate(comp, key[0], key[1], counts)
+            if len(comp.memo) >= _COMPONENT_MEMO:
+                comp.memo.clear()
+            comp.memo[key] = result
+        for a, p, on in zip(comp.atoms, result[0], result[1], strict=True):
+            marginals[a] = p
+            map_state[a] = on
+
+    def _enumerate(
+        self, comp: _Component, unary: tuple[float, ...], clamp: tuple[bool, ...], counts: list[int]
+    ) -> tuple[tuple[float, ...], tuple[bool, ...]]:
+        """Exact marginals and MAP state of one component, by enumerating its 2^m assignments."""
+        rows = comp.assignments
+        scores = rows @ np.array(unary, dtype=np.float64)
+        feasible = np.ones(rows.shape[0], dtype=bool)
+        for j, clamped in enumerate(clamp):
+            if clamped:
+                feasible &= rows[:, j] == 1.0
+        for (fi, sat, unsat), count in zip(comp.formulas, counts, strict=True):
+            if not count:
                 continue
+            f = self.formulas[fi]
             if f.hard:
                 feasible &= ~unsat
             else:
-                scores = scores + f.weight * len(groundings) * sat
-            if f.weight > 0 and f.source.head is not None and not f.source.head.negated:
-                support[f.atoms[-1]].extend((fi, tr, lag) for tr, lag in groundings)
+                scores = scores + f.weight * count * sat
         scores = np.where(feasible, scores, -np.inf)
         top = float(scores.max())
         probs = np.exp(scores - top)
         probs /= probs.sum()
         best = int(np.argmax(scores))
         comp_marginals = probs @ rows
-        for j, a in enumerate(comp.atoms):
-            marginals[a] = float(comp_marginals[j])
-            map_state[a] = bool(rows[best, j])
+        return (
+            tuple(float(p) for p in comp_marginals),
+            tuple(bool(rows[best, j]) for j in range(len(comp.atoms))),
+        )
 
     def explain(self, fi: int, track: str | None, lag: int) -> str:
         """A ground formula's evidence as text, e.g. ``Front_Vru_Crossing@-2(ped_1) ^ !Seen(ped_1)``."""
@@ -451,6 +481,9 @@ class CompiledMLN:
                 text = f"{text}({track})"
             parts.append(text)
         return " ^ ".join(parts) if parts else f.source.text
+
+
+_COMPONENT_MEMO = 4096  # memoised enumerations per coupled component
 
 
 def _env_holds(lits: Sequence[_EnvLit], lag: int, bits: int) -> bool:

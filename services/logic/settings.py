@@ -94,14 +94,21 @@ class LogicSettings(BaseSettings):
     redis_prefix: str = "guardad:"
     """Key prefix; keys are <prefix>{tenant:session}:window (a Redis Cluster hash tag per session)."""
 
-    redis_timeout_s: float = Field(default=0.05, gt=0.0)
-    """Bound on each Redis call; past it the step is decided degraded (no history, conservative)."""
+    redis_timeout_s: float = Field(default=0.2, gt=0.0)
+    """Bound on each Redis call; past it the step is decided degraded (no history, conservative). It also
+    counts the wait for the event loop, so at saturation a tight bound turns queueing into degraded answers
+    (steps then missing from their windows): a refused connection fails at once whatever the bound."""
 
     redis_max_connections: int = Field(default=256, ge=1)
     """Connection pool size per process; a step waits at most redis_timeout_s for a free connection."""
 
     memory_max_sessions: int = Field(default=100_000, ge=1)
     """Most sessions the memory store keeps (the least recently used is evicted)."""
+
+    window_cache_sessions: int = Field(default=4096, ge=0)
+    """Sessions whose window this process keeps decoded after writing it, so the next step of the session
+    skips the store read (the append still checks atomically that no other writer came in between, and
+    re-reads if one did). 0 disables it."""
 
     tracker_max_distance_m: float = Field(default=4.0, gt=0.0)
     """Tracker gate: how far (m, after prediction) an entity may be from a track to continue it."""

@@ -6,6 +6,7 @@ import sys
 
 import uvicorn
 
+from services.core.server import rest_sockets
 from services.core.settings import ServerSettings
 
 from .core import PerceptionCore
@@ -40,8 +41,13 @@ async def serve(host: str, port: int, grpc_port: int) -> None:
             uvicorn.Config(create_app(server, core), host=server.host, port=server.port, log_level="info")
         )
         try:
-            await rest.serve()
+            await rest.serve(sockets=rest_sockets(server))
         finally:
             await grpc_server.stop(1.0)
     finally:
         await core.close()
+
+
+async def serve_settings(server: ServerSettings) -> None:
+    """:func:`serve` on the host and ports of ``server`` (the form the worker runner calls)."""
+    await serve(server.host, server.port, server.grpc_port)

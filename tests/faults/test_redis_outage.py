@@ -38,6 +38,7 @@ async def test_redis_killed_and_restarted_under_load() -> None:
                 killed_at = time.monotonic()
                 redis.kill()
                 await asyncio.sleep(1.0)
+                restart_at = time.monotonic()
                 redis.start()
                 assert ping(redis.port)
                 back_at = time.monotonic()
@@ -50,10 +51,11 @@ async def test_redis_killed_and_restarted_under_load() -> None:
     statuses = {s for _, s, _ in answers}
     assert statuses == {200}, f"statuses seen: {statuses}"  # no 5xx (nor anything else)
     before = [d for t, _, d in answers if t < killed_at]
-    during = [d for t, _, d in answers if killed_at + 0.05 < t < back_at]
+    # Steps sent while Redis was down (not those still in flight when it restarts: they may be served by it).
+    during = [d for t, _, d in answers if killed_at + 0.05 < t < restart_at - 0.05]
     after = [(t, d) for t, _, d in answers if t >= back_at]
     assert before and not any(before)
-    assert len(during) >= 50 and all(during), "answers during the outage are marked degraded"
+    assert len(during) >= 40 and all(during), "answers during the outage are marked degraded"
     recovered = next(t for t, d in after if not d)
     assert recovered - back_at < 1.0, f"recovered {recovered - back_at:.2f} s after Redis returned"
     assert not any(d for t, d in after if t > recovered + 0.2), "no relapse once recovered"

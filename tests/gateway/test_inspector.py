@@ -17,12 +17,14 @@ import uvicorn
 from PIL import Image
 
 from services.core.domain import Entity, Environment
+from services.core.errors import NotReady
 from services.core.settings import ServerSettings
 from services.gateway.core import GatewayCore
 from services.gateway.history import (
     FrameOverlay,
     HistoryEntry,
     HistoryLimits,
+    HistoryRecord,
     MemoryDecisionHistory,
     RedisDecisionHistory,
     StepSummary,
@@ -134,6 +136,11 @@ async def client(core: GatewayCore) -> AsyncIterator[httpx.AsyncClient]:
 
 def metric(core: GatewayCore, name: str, **labels: str) -> float:
     value = core.metrics.registry.get_sample_value(name, labels)
+    return 0.0 if value is None else value
+
+
+def metric_of(inspector: Inspector, name: str, **labels: str) -> float:
+    value = inspector.metrics.registry.get_sample_value(name, labels)
     return 0.0 if value is None else value
 
 
@@ -380,6 +387,39 @@ async def test_redis_history_caps_ttl_frames_and_index(redis_prefix: tuple[str, 
         assert [s.session_id for s in await history.sessions("ac:me", 10)] == ["car-2"]
     finally:
         await history.close()
+
+
+async def test_redis_history_writes_a_burst_in_one_batch_in_order(redis_prefix: tuple[str, str]) -> None:
+    """A burst larger than one write batch, over many sessions, is queued and recorded completely: every
+    session's entries in seq order, the index capped, the sessions pushed out of it forgotten."""
+    url, prefix = redis_prefix
+    limits = HistoryLimits(max_decisions=50, max_frames=2, max_sessions=8, ttl_s=30.0)
+    history = RedisDecisionHistory.from_url(url, limits, prefix=prefix)
+    inspector = Inspector(history, GatewayMetrics(), queue_size=4096)
+    try:
+        sessions = [f"car-{i}" for i in range(10)]
+        burst = [HistoryRecord("acme", _entry(seq, sid), None) for seq in range(1, 31) for sid in sessions]
+        for r in burst:
+            inspector._enqueue(r)
+        await inspector.flush()
+        assert metric_of(inspector, "guardad_inspector_failures_total", reason="queue_full") == 0.0
+        assert metric_of(inspector, "guardad_inspector_failures_total", reason="error") == 0.0
+        index = [s.session_id for s in await history.sessions("acme", 100)]
+        assert len(index) == 8 and set(index) <= set(sessions)
+        for sid in sessions:
+            seqs = [e.seq for e in await history.decisions("acme", sid, 100)]
+            assert seqs == (list(range(1, 31)) if sid in index else []), sid
+        # After the server lost its scripts (restart, failover) the next batch loads them again.
+        await history._client.script_flush()
+        assert await history.record_many([HistoryRecord("acme", _entry(31, index[0]), None)]) == [None]
+        assert (await history.decisions("acme", index[0], 1))[0].seq == 31
+        # Outcomes are per record: a batch against an unreachable Redis reports each one as not recorded.
+        down = RedisDecisionHistory.from_url(f"redis://127.0.0.1:{free_port()}/0", limits, prefix=prefix)
+        outcomes = await down.record_many(burst[:3])
+        assert len(outcomes) == 3 and all(isinstance(o, NotReady) for o in outcomes)
+        await down.close()
+    finally:
+        await inspector.close()
 
 
 async def test_gateway_records_into_redis_and_replicas_see_live_events(redis_prefix: tuple[str, str]) -> None:

@@ -12,7 +12,7 @@ async def test_short_load_loses_and_reorders_nothing() -> None:
     assert result["problem_count"] == 0, result["problems"]
     assert result["decisions"] == result["steps_sent"] >= 600
     assert result["window_steps_checked"] == 24 * 4
-    # Degraded answers (a Redis call past its 50 ms bound while the loop is busy) are allowed, rare and
+    # Degraded answers (a Redis call past its bound, GUARDAD_LOGIC_REDIS_TIMEOUT_S, while the loop is busy) are allowed, rare and
     # accounted for by the window check; on a quiet machine there are none.
     assert result["degraded"] <= 0.05 * result["decisions"]
     assert passed(result)

@@ -95,6 +95,53 @@ async def test_fifty_concurrent_writers_on_one_session(store: WindowStore) -> No
     assert window == accepted[-len(window) :]
 
 
+def _counter(core: LogicCore, name: str, **labels: str) -> float:
+    value = core.metrics.registry.get_sample_value(name, labels)
+    return 0.0 if value is None else value
+
+
+async def test_cached_windows_follow_other_writers(store: WindowStore) -> None:
+    """Two replicas over one store, taking turns on a session: each decides every step on the true window,
+    exactly as a single replica does, though each keeps its own cached copy of the window it last wrote."""
+    single = LogicCore(LOGIC, store)
+    a, b = LogicCore(LOGIC, store), LogicCore(LOGIC, store)
+    steps = [_crossing(seq, visible=seq <= 3) for seq in range(1, 9)]
+    alone = [(await single.update("solo", s)).decision for s in steps]
+    taking_turns = [(await (a if i % 2 == 0 else b).update("pair", s)).decision for i, s in enumerate(steps)]
+    assert [d.violated for d in taking_turns] == [d.violated for d in alone]
+    assert [w.seq for w in await a.window("pair", "occl")] == [5, 6, 7, 8]
+    # After the first step each replica's cache is outdated by the other's write: the append says so
+    # (RACED) and the step is decided again on a fresh read.
+    races = a.metrics.races._value.get() + b.metrics.races._value.get()  # type: ignore[attr-defined]
+    assert races == len(steps) - 2
+    # One replica alone reads the store once, then runs on its cache.
+    assert _counter(single, "guardad_logic_window_cache_total", result="hit") == len(steps) - 1
+    assert _counter(single, "guardad_logic_window_cache_total", result="miss") == 1
+
+
+async def test_a_cached_window_is_not_used_after_the_session_was_rewritten(store: WindowStore) -> None:
+    """Replica b resets the session and writes another step under the same seq: a's cached window ends
+    with the same seq but another step, so a's next append is refused and a decides on the new window."""
+    a, b = LogicCore(LOGIC, store), LogicCore(LOGIC, store)
+    for seq in (1, 2):
+        await a.update("t", _step(seq, environment={"traffic_light": "red"}))
+    await b.reset("t", "s1")
+    await b.update("t", _step(2, environment={"traffic_light": "green"}))
+    result = await a.update("t", _step(3, environment={"traffic_light": "green"}))
+    assert not result.decision.violation  # the red light of a's cached window is gone from the store
+    assert a.metrics.races._value.get() == 1  # type: ignore[attr-defined]
+    assert [w.seq for w in await a.window("t", "s1")] == [2, 3]
+
+
+async def test_window_cache_off_reads_every_step(store: WindowStore) -> None:
+    core = LogicCore(SafetyLogic.from_settings(LogicSettings(window_cache_sessions=0)), store)
+    for seq in range(1, 4):
+        await core.update("t", _step(seq))
+    assert _counter(core, "guardad_logic_window_cache_total", result="hit") == 0
+    assert _counter(core, "guardad_logic_window_cache_total", result="miss") == 3
+    assert len(core.windows) == 0
+
+
 async def test_many_sessions_concurrently(store: WindowStore) -> None:
     core = LogicCore(LOGIC, store)
     await asyncio.gather(*(core.update("t", _step(seq, session=f"v{i}")) for i in range(40) for seq in (1,)))

@@ -112,6 +112,13 @@ def test_marginals_match_brute_force_on_random_mlns(seed: int) -> None:
     result = mln.infer(window, counts, firings)
     expected = _brute_force(rules, envs, z1)
     assert result.marginals == pytest.approx(expected, abs=1e-9), text
+    # Coupled components memoise their enumeration: an empty window in between, then the same window again
+    # (answered from the memo) gives the same answer as the first time.
+    empty = Window(envs=(0, 0), zs=(frozenset(), frozenset()), entities=({}, {}))
+    mln.infer(empty, {}, [])
+    again = mln.infer(window, counts, firings)
+    assert (again.marginals, again.map_state) == (result.marginals, result.map_state)
+    assert again.marginals == pytest.approx(expected, abs=1e-9), text
     # The MAP state is a most probable joint assignment: no single flip improves on it... check it is feasible
     # and its marginal-threshold view agrees where the marginal is decisive.
     for p, on in zip(result.marginals, result.map_state, strict=True):
@@ -137,6 +144,12 @@ def test_coupled_component_is_exact_on_a_known_case() -> None:
     z = sum(weights.values())
     assert result.marginals[0] == pytest.approx((weights[1, 0] + weights[1, 1]) / z)
     assert result.marginals[1] == pytest.approx((weights[0, 1] + weights[1, 1]) / z)
+    # The second time the same inputs come from the component's memo.
+    assert len(mln.components[0].memo) == 1
+    assert (
+        mln.infer(Window(envs=(0,), zs=(frozenset(),), entities=({},)), {}, []).marginals == result.marginals
+    )
+    assert len(mln.components[0].memo) == 1
 
 
 def test_too_large_component_is_rejected() -> None:

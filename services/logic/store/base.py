@@ -66,7 +66,7 @@ class AppendStatus(StrEnum):
     DUPLICATE = "DUPLICATE"  # same seq and digest already stored: an idempotent retry, nothing written
     SEQ_CONFLICT = "SEQ_CONFLICT"  # same seq already stored with another digest
     STALE = "STALE"  # seq not after the last accepted seq (also when that seq was trimmed away)
-    RACED = "RACED"  # expected_last_seq is outdated: re-read the window, recompute, retry
+    RACED = "RACED"  # the expected last step is outdated: re-read the window, recompute, retry
 
 
 @dataclass(frozen=True, slots=True)
@@ -97,11 +97,13 @@ class WindowStore(ABC):
         expected_last_seq: int | None,
         max_len: int,
         ttl_s: float,
+        expected_last_digest: str | None = None,
     ) -> AppendResult:
         """Append ``step`` if the window's last seq is still ``expected_last_seq``, in one atomic operation.
 
         Checks in order: same seq stored (DUPLICATE or SEQ_CONFLICT), seq not after the last one (STALE),
-        ``expected_last_seq`` differs from the window's last seq, None meaning an empty window (RACED).
+        ``expected_last_seq`` differs from the window's last seq, None meaning an empty window, or
+        ``expected_last_digest`` (when given) differs from the last step's digest (RACED).
         Otherwise the step is appended, the window trimmed to the newest ``max_len`` steps, and the session
         expires ``ttl_s`` seconds after this append (APPENDED).
         """

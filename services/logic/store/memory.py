@@ -65,6 +65,7 @@ class MemoryWindowStore(WindowStore):
         expected_last_seq: int | None,
         max_len: int,
         ttl_s: float,
+        expected_last_digest: str | None = None,
     ) -> AppendResult:
         check_append_args(expected_last_seq, max_len, ttl_s)
         with self._lock:
@@ -81,7 +82,9 @@ class MemoryWindowStore(WindowStore):
             # The newest step is never trimmed, so the window's last seq is the last seq ever accepted.
             if last_seq is not None and step.seq <= last_seq:
                 return AppendResult(AppendStatus.STALE, None, last_seq)
-            if expected_last_seq != last_seq:
+            if expected_last_seq != last_seq or (
+                expected_last_digest is not None and steps and steps[-1].digest != expected_last_digest
+            ):
                 return AppendResult(AppendStatus.RACED, None, last_seq)
             if window is None:
                 while len(self._windows) >= self._max_sessions:

@@ -1,5 +1,9 @@
 """Redis window store: shared by every replica; one session lives on one Redis Cluster slot.
 
+A plain ``redis://`` URL is served by the project's pipelined client (:mod:`.resp`: one connection, no
+pool; a measured fifth of a decision's CPU went to redis-py's layers); any other client (TLS, Sentinel,
+Cluster, or one passed in) goes through redis-py.
+
 Key layout: ``{prefix}{tenant:session}:window``, a sorted set whose members are packed steps scored by seq.
 The braces are a Cluster hash tag (tenant and session are escaped so the tag is unambiguous). A step is one
 member, so it is written and read whole; the window's newest member is the last seq ever accepted (trimming
@@ -8,7 +12,9 @@ drops the oldest only), so a single key per session is enough.
 
 from __future__ import annotations
 
+import hashlib
 import struct
+from dataclasses import dataclass
 from typing import Any, NoReturn
 
 from redis import exceptions as rx
@@ -26,6 +32,7 @@ from services.logic.store.base import (
     WindowStore,
     check_append_args,
 )
+from services.logic.store.resp import PipelinedRedis, RespError, RespUnavailable
 
 # Errors that mean "Redis cannot serve now" (the caller degrades). Anything else (a WRONGTYPE key, a script
 # error) is a bug and propagates as is.
@@ -37,10 +44,27 @@ _UNAVAILABLE: tuple[type[BaseException], ...] = (
     rx.OutOfMemoryError,
     rx.TryAgainError,
     OSError,
+    RespUnavailable,
+)
+# Error replies of the pipelined client that mean "cannot serve now", as redis-py's errors above do (a wrong
+# or missing password included: readiness then fails); any other error reply is a bug.
+_UNAVAILABLE_REPLIES = frozenset(
+    {
+        "LOADING",
+        "READONLY",
+        "OOM",
+        "TRYAGAIN",
+        "MASTERDOWN",
+        "CLUSTERDOWN",
+        "BUSY",
+        "NOAUTH",
+        "WRONGPASS",
+        "NOPERM",
+    }
 )
 
 # KEYS[1]: the window. ARGV: seq, packed step, header length, expected last seq ('' = empty window),
-# max_len, ttl in ms. Returns {status, stored member or false, window's last seq or false}.
+# max_len, ttl in ms, expected last step's packed header ('' = not checked). Returns {status, stored member or false, window's last seq or false}.
 _APPEND_LUA = """
 local key = KEYS[1]
 local seq = tonumber(ARGV[1])
@@ -61,6 +85,9 @@ end
 local expected = false
 if ARGV[4] ~= '' then expected = tonumber(ARGV[4]) end
 if expected ~= last then
+  return {'RACED', false, last}
+end
+if ARGV[7] ~= '' and top[1] and string.sub(top[1], 1, #ARGV[7]) ~= ARGV[7] then
   return {'RACED', false, last}
 end
 redis.call('ZADD', key, ARGV[1], ARGV[2])
@@ -93,7 +120,11 @@ class RedisWindowStore(WindowStore):
     """
 
     def __init__(
-        self, client: Redis | RedisCluster, *, prefix: str = "guardad:", owns_client: bool = True
+        self,
+        client: Redis | RedisCluster | PipelinedRedis,
+        *,
+        prefix: str = "guardad:",
+        owns_client: bool = True,
     ) -> None:
         if "{" in prefix or "}" in prefix:
             raise InvalidInput(f"key prefix must not contain braces (they delimit the hash tag): {prefix!r}")
@@ -101,8 +132,11 @@ class RedisWindowStore(WindowStore):
         self._prefix = prefix
         self._owns_client = owns_client
         # EVALSHA, with SCRIPT LOAD and a second try when the server answers NOSCRIPT (restart, failover).
-        self._append_script = client.register_script(_APPEND_LUA)
-        self._replace_script = client.register_script(_REPLACE_LUA)
+        self._scripts = {
+            name: _Script(source) for name, source in (("append", _APPEND_LUA), ("replace", _REPLACE_LUA))
+        }
+        if not isinstance(client, PipelinedRedis):
+            self._registered = {name: client.register_script(s.source) for name, s in self._scripts.items()}
 
     @classmethod
     def from_url(
@@ -114,8 +148,12 @@ class RedisWindowStore(WindowStore):
         connect_timeout_s: float | None = None,
         max_connections: int = 64,
     ) -> RedisWindowStore:
-        """A store with its own pool. ``timeout_s`` bounds each socket read/write and the wait for a pooled
-        connection; ``connect_timeout_s`` (default: ``timeout_s``) bounds opening one."""
+        """A store with its own connection(s). ``timeout_s`` bounds each call (and, with redis-py, the wait for
+        a pooled connection); ``connect_timeout_s`` (default: ``timeout_s``) bounds opening a connection.
+        ``max_connections`` sizes redis-py's pool (URLs other than plain ``redis://``)."""
+        pipelined = PipelinedRedis.from_url(url, timeout_s=timeout_s, connect_timeout_s=connect_timeout_s)
+        if pipelined is not None:
+            return cls(pipelined, prefix=prefix)
         pool = BlockingConnectionPool.from_url(
             url,
             max_connections=max_connections,
@@ -135,9 +173,14 @@ class RedisWindowStore(WindowStore):
 
     async def read(self, key: SessionKey) -> list[StoredStep]:
         try:
-            members: list[bytes] = await self._client.zrange(self.redis_key(key), 0, -1)  # type: ignore[assignment]
+            if isinstance(self._client, PipelinedRedis):
+                members: list[bytes] = await self._client.execute("ZRANGE", self.redis_key(key), 0, -1)
+            else:
+                members = await self._client.zrange(self.redis_key(key), 0, -1)  # type: ignore[assignment]
         except _UNAVAILABLE as exc:
             _unavailable("read", exc)
+        except RespError as exc:
+            _reply_error("read", exc)
         return [_unpack(member) for member in members]
 
     async def append(
@@ -148,9 +191,13 @@ class RedisWindowStore(WindowStore):
         expected_last_seq: int | None,
         max_len: int,
         ttl_s: float,
+        expected_last_digest: str | None = None,
     ) -> AppendResult:
         check_append_args(expected_last_seq, max_len, ttl_s)
         packed, head_len = _pack(step)
+        expected_head = b""
+        if expected_last_digest is not None and expected_last_seq is not None:
+            expected_head = _head(expected_last_seq, expected_last_digest)
         args = (
             step.seq,
             packed,
@@ -158,11 +205,9 @@ class RedisWindowStore(WindowStore):
             "" if expected_last_seq is None else expected_last_seq,
             max_len,
             max(1, round(ttl_s * 1000)),
+            expected_head,
         )
-        try:
-            reply: Any = await self._append_script(keys=[self.redis_key(key)], args=args)
-        except _UNAVAILABLE as exc:
-            _unavailable("append", exc)
+        reply = await self._run("append", self.redis_key(key), args)
         status, existing, last_seq = reply
         return AppendResult(
             AppendStatus(status.decode()),
@@ -174,32 +219,72 @@ class RedisWindowStore(WindowStore):
         if new.seq != previous.seq:
             raise InvalidInput("a replacement keeps the seq of the step it replaces")
         args = (_pack(previous)[0], new.seq, _pack(new)[0])
-        try:
-            reply: Any = await self._replace_script(keys=[self.redis_key(key)], args=args)
-        except _UNAVAILABLE as exc:
-            _unavailable("replace", exc)
-        return bool(reply)
+        return bool(await self._run("replace", self.redis_key(key), args))
 
     async def reset(self, key: SessionKey) -> bool:
         try:
-            deleted = await self._client.delete(self.redis_key(key))
+            if isinstance(self._client, PipelinedRedis):
+                deleted = await self._client.execute("DEL", self.redis_key(key))
+            else:
+                deleted = await self._client.delete(self.redis_key(key))
         except _UNAVAILABLE as exc:
             _unavailable("reset", exc)
+        except RespError as exc:
+            _reply_error("reset", exc)
         return bool(deleted)
 
     async def ping(self) -> bool:
         try:
+            if isinstance(self._client, PipelinedRedis):
+                return bool(await self._client.execute("PING") == b"PONG")
             return bool(await self._client.ping())
         except Exception:
             return False
 
     async def close(self) -> None:
         if self._owns_client:
-            await self._client.aclose()
+            if isinstance(self._client, PipelinedRedis):
+                await self._client.close()
+            else:
+                await self._client.aclose()
+
+    async def _run(self, script: str, key: str, args: tuple[Any, ...]) -> Any:
+        """Run one of the store's Lua scripts on ``key``: EVALSHA, and on NOSCRIPT load it and retry once."""
+        try:
+            if not isinstance(self._client, PipelinedRedis):
+                return await self._registered[script](keys=[key], args=args)
+            s = self._scripts[script]
+            try:
+                return await self._client.execute("EVALSHA", s.sha, 1, key, *args)
+            except RespError as exc:
+                if exc.code != "NOSCRIPT":
+                    raise
+            # The server lost its script cache (restart, failover): nothing ran; load it and run once more.
+            await self._client.execute("SCRIPT", "LOAD", s.source)
+            return await self._client.execute("EVALSHA", s.sha, 1, key, *args)
+        except _UNAVAILABLE as exc:
+            _unavailable(script, exc)
+        except RespError as exc:
+            _reply_error(script, exc)
+
+
+@dataclass(frozen=True, slots=True)
+class _Script:
+    source: str
+
+    @property
+    def sha(self) -> str:
+        return hashlib.sha1(self.source.encode()).hexdigest()  # noqa: S324 - Redis names scripts by SHA-1
 
 
 def _unavailable(op: str, exc: BaseException) -> NoReturn:
     raise NotReady(f"redis window store unavailable ({op}): {type(exc).__name__}: {exc}") from exc
+
+
+def _reply_error(op: str, exc: RespError) -> NoReturn:
+    if exc.code in _UNAVAILABLE_REPLIES:
+        _unavailable(op, exc)
+    raise exc  # a script or type error: a bug, not an outage
 
 
 # A packed step (one sorted-set member):
@@ -211,9 +296,13 @@ _HEAD = struct.Struct(">BQH")
 _DECISION_LEN = struct.Struct(">I")
 
 
+def _head(seq: int, digest: str) -> bytes:
+    raw = digest.encode()
+    return _HEAD.pack(_FORMAT_VERSION, seq, len(raw)) + raw
+
+
 def _pack(step: StoredStep) -> tuple[bytes, int]:
-    digest = step.digest.encode()
-    head = _HEAD.pack(_FORMAT_VERSION, step.seq, len(digest)) + digest
+    head = _head(step.seq, step.digest)
     return b"".join((head, _DECISION_LEN.pack(len(step.decision)), step.decision, step.record)), len(head)
 
 

@@ -112,6 +112,22 @@ async def test_outdated_expected_last_seq_is_raced(store: WindowStore) -> None:
     assert result == AppendResult(AppendStatus.APPENDED, None, 4)
 
 
+async def test_expected_last_digest_must_match_the_last_step(store: WindowStore) -> None:
+    """The expectation can name the last step itself (seq and digest): the same last seq holding another
+    step (the session was reset and rewritten meanwhile) is RACED too."""
+    await append_chain(store, KEY, [1, 2])
+    result = await store.append(
+        KEY, step(3), expected_last_seq=2, expected_last_digest="d2other", max_len=10, ttl_s=TTL_S
+    )
+    assert result == AppendResult(AppendStatus.RACED, None, 2)
+    assert await seqs_of(store, KEY) == [1, 2]
+    result = await store.append(
+        KEY, step(3), expected_last_seq=2, expected_last_digest="d2", max_len=10, ttl_s=TTL_S
+    )
+    assert result == AppendResult(AppendStatus.APPENDED, None, 3)
+    assert await seqs_of(store, KEY) == [1, 2, 3]
+
+
 async def test_reset_forgets_the_session(store: WindowStore) -> None:
     other = SessionKey(KEY.tenant, "session-2")
     await append_chain(store, KEY, [5, 6])
