@@ -22,6 +22,10 @@ spec:
       labels:
         app.kubernetes.io/name: logic
         app.kubernetes.io/component: logic
+      annotations:
+        prometheus.io/scrape: "true"
+        prometheus.io/port: "8080"
+        prometheus.io/path: /metrics
     spec:
       automountServiceAccountToken: false
       terminationGracePeriodSeconds: 30

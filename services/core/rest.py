@@ -10,6 +10,7 @@ from typing import Any
 from fastapi import FastAPI, Request, Response
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, generate_latest
 from pydantic import BaseModel
 from starlette.exceptions import HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
@@ -71,6 +72,22 @@ def _error_name(status: int) -> str:
 def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
     """The ``responses=`` of a route that may answer with these error statuses (all with :class:`ErrorBody`)."""
     return {code: {"model": ErrorBody, "description": HTTPStatus(code).phrase} for code in codes}
+
+
+METRICS_RESPONSES: dict[int | str, dict[str, Any]] = {
+    200: {
+        "description": "Prometheus text exposition",
+        "content": {"text/plain": {"schema": {"type": "string"}}},
+    }
+}
+
+
+def add_metrics_route(app: FastAPI, registry: CollectorRegistry) -> None:
+    """``GET /metrics``: the service's Prometheus registry, in the text exposition format."""
+
+    @app.get("/metrics", response_class=Response, responses=METRICS_RESPONSES)
+    async def metrics() -> Response:
+        return Response(generate_latest(registry), media_type=CONTENT_TYPE_LATEST)
 
 
 def model_response(model: BaseModel) -> Response:

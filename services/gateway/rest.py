@@ -3,15 +3,15 @@
 from __future__ import annotations
 
 import time
-from typing import Annotated, Any
+from typing import Annotated
 
 from fastapi import FastAPI, Header, Path, Response
-from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from services.core.rest import (
     BodySizeLimit,
     add_health_routes,
+    add_metrics_route,
     error_responses,
     install_error_handlers,
     model_response,
@@ -31,12 +31,6 @@ _AUTH = (400, 401, 403, 413)
 CHECK_ERRORS = error_responses(*_AUTH, 404, 409, 429, 503, 504)
 BATCH_ERRORS = error_responses(*_AUTH, 429)
 RESET_ERRORS = error_responses(*_AUTH, 503)
-METRICS_RESPONSES: dict[int | str, dict[str, Any]] = {
-    200: {
-        "description": "Prometheus text exposition",
-        "content": {"text/plain": {"schema": {"type": "string"}}},
-    }
-}
 
 
 def create_app(settings: ServerSettings, core: GatewayCore) -> FastAPI:
@@ -48,9 +42,7 @@ def create_app(settings: ServerSettings, core: GatewayCore) -> FastAPI:
     install_error_handlers(app)
     add_health_routes(app, core.ready, "a part of the guard is not ready (session store, model or service)")
 
-    @app.get("/metrics", response_class=Response, responses=METRICS_RESPONSES)
-    async def metrics() -> Response:
-        return Response(generate_latest(core.metrics.registry), media_type=CONTENT_TYPE_LATEST)
+    add_metrics_route(app, core.metrics.registry)
 
     @app.post("/v1/guard/check", response_model=CheckResponse, responses=CHECK_ERRORS)
     async def check(request: CheckRequest, authorization: Authorization = None) -> Response:

@@ -9,7 +9,7 @@ from pydantic import BaseModel
 
 from services.core.domain import Decision, Step
 from services.core.errors import InvalidInput
-from services.core.rest import BodySizeLimit, add_health_routes, install_error_handlers
+from services.core.rest import BodySizeLimit, add_health_routes, add_metrics_route, install_error_handlers
 from services.core.settings import ServerSettings
 from services.logic.convert import MAX_ORDER
 from services.logic.core import LogicCore
@@ -49,6 +49,7 @@ def create_app(settings: ServerSettings, core: LogicCore) -> FastAPI:
     install_error_handlers(app)
 
     add_health_routes(app, core.ready, "the session store is unreachable")
+    add_metrics_route(app, core.metrics.registry)
 
     @app.post("/v1/logic/{tenant}/sessions/{session_id}/steps")
     async def update(

@@ -59,6 +59,15 @@ async def test_update_and_idempotent_retry(client: httpx.AsyncClient) -> None:
     assert retry.json() == {"decision": decision, "replayed": True, "degraded": False}
 
 
+async def test_the_service_exposes_its_own_metrics(client: httpx.AsyncClient) -> None:
+    await client.post(f"{BASE}/steps", json=_step(1))
+    await client.post(f"{BASE}/steps", json=_step(1))  # a replay
+    r = await client.get("/metrics")
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/plain")
+    assert 'guardad_logic_decisions_total{outcome="violation"} 1.0' in r.text
+    assert "guardad_logic_replays_total 1.0" in r.text
+
+
 async def test_reused_seq_with_other_content_and_stale_seq_are_409(client: httpx.AsyncClient) -> None:
     assert (await client.post(f"{BASE}/steps", json=_step(2))).status_code == 200
     r = await client.post(f"{BASE}/steps", json=_step(2, environment={"traffic_light": "green"}))
