@@ -18,6 +18,7 @@ import httpx
 import pytest
 
 from services.core.errors import InvalidInput
+from services.core.server import rest_sockets
 from services.core.settings import ServerSettings
 from services.core.workers import check_workers
 from services.gateway.app import state_is_shared
@@ -39,6 +40,32 @@ def test_multi_worker_setups_that_cannot_work_are_refused() -> None:
     assert not state_is_shared(GatewaySettings(), LogicSettings(store="memory"))
     assert not state_is_shared(GatewaySettings(history_store="memory"), redis)
     assert state_is_shared(GatewaySettings(logic_target="logic:50052", history_store="off"), LogicSettings())
+
+
+async def test_shared_port_sockets_get_tcp_nodelay() -> None:
+    """The SO_REUSEPORT socket must be marked TCP, or asyncio leaves Nagle on for its connections and every
+    response (header and body written separately) waits out the client's delayed ACK."""
+    import socket
+
+    (sock,) = rest_sockets(ServerSettings(workers=2, port=free_port(), grpc_port=free_port())) or [None]
+    assert sock is not None and sock.getsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT) == 1
+    accepted: asyncio.Future[int] = asyncio.get_running_loop().create_future()
+
+    class Probe(asyncio.Protocol):
+        def connection_made(self, transport: asyncio.BaseTransport) -> None:
+            raw = transport.get_extra_info("socket")
+            accepted.set_result(raw.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY))
+            transport.close()
+
+    server = await asyncio.get_running_loop().create_server(Probe, sock=sock)
+    try:
+        _, writer = await asyncio.open_connection(*sock.getsockname()[:2])
+        assert await asyncio.wait_for(accepted, 5) == 1
+        writer.close()
+    finally:
+        server.close()
+        await server.wait_closed()
+    assert rest_sockets(ServerSettings(workers=1)) is None  # one worker: uvicorn binds as usual
 
 
 def test_the_cli_refuses_workers_on_the_memory_store() -> None:
