@@ -45,6 +45,7 @@ ROOT = Path(__file__).resolve().parents[1]
 API_KEY = "bench-key"
 MODEL_CALL_MS = 1360.0
 CONCURRENCY = 32
+GRPC_CHANNELS = 8  # the gRPC driver's connections (sessions spread round robin)
 WORKERS = 2  # the all-cores run: GUARDAD_WORKERS on this 2-core machine
 SATURATION_S = 4.0
 OPEN_S = 4.0
@@ -315,8 +316,20 @@ async def _drive(spec: dict[str, Any]) -> dict[str, Any]:
     deadline = time.perf_counter() + duration
     hard_stop = deadline + 10.0  # nothing in flight is waited for past this
     metadata = (("authorization", f"Bearer {API_KEY}"),)
-    channel = grpc.aio.insecure_channel(f"127.0.0.1:{spec['grpc_port']}") if transport != "rest" else None
-    check: Any = channel.unary_unary("/guardad.v1.Guard/Check") if channel is not None else None
+    # Several connections, as many clients make (a local subchannel pool each, or gRPC would share one): one
+    # HTTP/2 connection reaches one worker process only.
+    channels = (
+        [
+            grpc.aio.insecure_channel(
+                f"127.0.0.1:{spec['grpc_port']}", options=[("grpc.use_local_subchannel_pool", 1)]
+            )
+            for _ in range(spec.get("channels", GRPC_CHANNELS))
+        ]
+        if transport != "rest"
+        else []
+    )
+    checks = [c.unary_unary("/guardad.v1.Guard/Check") for c in channels]
+    check_of: dict[str, Any] = {}  # session -> its channel's Check, round robin
     pb = work.pb
 
     def record(started: float, violation: bool, degraded: bool) -> None:
@@ -344,7 +357,7 @@ async def _drive(spec: dict[str, Any]) -> dict[str, Any]:
                     return
                 record(started, violation, b'"degraded":true' in body)
             else:
-                assert check is not None
+                check = check_of.setdefault(session, checks[len(check_of) % len(checks)])
                 raw = await check(
                     payload, metadata=metadata, timeout=max(0.1, hard_stop - time.perf_counter())
                 )
@@ -355,7 +368,7 @@ async def _drive(spec: dict[str, Any]) -> dict[str, Any]:
             result.error(type(exc).__name__)
 
     async def stream_worker(index: int, per_stream_rate: float | None) -> None:
-        assert channel is not None
+        channel = channels[index % len(channels)]
         call: Any = channel.stream_stream("/guardad.v1.Guard/StreamSession")(metadata=metadata)
         sent: deque[tuple[float, bool]] = deque()
         session = f"st{index}"
@@ -442,7 +455,7 @@ async def _drive(spec: dict[str, Any]) -> dict[str, Any]:
     for conn in connections:
         assert conn.transport is not None
         conn.transport.close()
-    if channel is not None:
+    for channel in channels:
         await channel.close()
     out = result.summary(elapsed, rate)
     out["driver_cpu"] = round(cpu / elapsed, 2)
@@ -743,7 +756,7 @@ def _markdown(r: dict[str, Any]) -> str:
             f"{sat['errors']} / {sat['degraded']} |"
         )
     workers_table = (
-        f"\n\nAll cores: `GUARDAD_WORKERS={r['workers']}` (processes sharing the ports with SO_REUSEPORT), nothing "
+        f"\n\nAll cores: `GUARDAD_WORKERS={r['workers']}` (processes sharing the ports with SO_REUSEPORT; the kernel spreads connections — the REST driver's 32 and the gRPC driver's 8 — over them), nothing "
         "pinned, so the load driver takes its share of the same two cores; saturation as above.\n\n"
         "| transport | decisions/s at saturation | bare ceiling req/s (same workers) | ratio | sat. median / p99 ms | "
         "server / driver CPU | server CPU ms per decision | errors / degraded |\n|---|---|---|---|---|---|---|---|\n"
@@ -771,7 +784,7 @@ def _markdown(r: dict[str, Any]) -> str:
         f" (Redis floats); 1-minute load average {r.get('load_average_at_start', '?')} at the start, "
         f"{r.get('load_average_at_end', '?')} at the end (above 2 means other work shared the cores). Detections path: {ENTITIES} entities per step, n=4, every {VIOLATION_EVERY}th step a "
         f"red-light violation (conservative fallback + audit record). Saturation: closed loop, {r['concurrency']} in "
-        "flight (streams: one step in flight per stream). Fixed loads: open loop, latency from the scheduled send.\n\n"
+        "flight (streams: one step in flight per stream); gRPC over {GRPC_CHANNELS} connections. Fixed loads: open loop, latency from the scheduled send.\n\n"
         "| transport | decisions/s at saturation | bare ceiling req/s | ratio | sat. median / p99 ms | "
         + " | ".join(f"{x} rps: achieved: median / p99 ms" for x in RATES)
         + " | server / driver CPU | server CPU ms per decision |\n|---|---|---|---|---|---|---|---|---|---|\n"
