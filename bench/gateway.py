@@ -784,7 +784,7 @@ def _markdown(r: dict[str, Any]) -> str:
         f" (Redis floats); 1-minute load average {r.get('load_average_at_start', '?')} at the start, "
         f"{r.get('load_average_at_end', '?')} at the end (above 2 means other work shared the cores). Detections path: {ENTITIES} entities per step, n=4, every {VIOLATION_EVERY}th step a "
         f"red-light violation (conservative fallback + audit record). Saturation: closed loop, {r['concurrency']} in "
-        "flight (streams: one step in flight per stream); gRPC over {GRPC_CHANNELS} connections. Fixed loads: open loop, latency from the scheduled send.\n\n"
+        f"flight (streams: one step in flight per stream); gRPC over {GRPC_CHANNELS} connections. Fixed loads: open loop, latency from the scheduled send.\n\n"
         "| transport | decisions/s at saturation | bare ceiling req/s | ratio | sat. median / p99 ms | "
         + " | ".join(f"{x} rps: achieved: median / p99 ms" for x in RATES)
         + " | server / driver CPU | server CPU ms per decision |\n|---|---|---|---|---|---|---|---|---|---|\n"
