@@ -8,6 +8,7 @@ import random
 import time
 from collections.abc import Awaitable, Callable, Mapping, Sequence
 from typing import Any, Literal, TypeVar
+from urllib.parse import quote
 
 import grpc
 import grpc.aio
@@ -170,7 +171,9 @@ class GuardClient(_Base):
                 lambda: self._stub().ResetSession(req, timeout=self.timeout_s, metadata=self.metadata).reset
             )
         return bool(
-            self._call(lambda: _check_http(self._http.post(f"/v1/sessions/{session_id}:reset")))["reset"]
+            self._call(
+                lambda: _check_http(self._http.post(f"/v1/sessions/{quote(session_id, safe='')}:reset"))
+            )["reset"]
         )
 
     def close(self) -> None:
@@ -260,7 +263,11 @@ class AsyncGuardClient(_Base):
             return await self._call(grpc_call)
 
         async def call() -> bool:
-            return bool(_check_http(await self._http.post(f"/v1/sessions/{session_id}:reset"))["reset"])
+            return bool(
+                _check_http(await self._http.post(f"/v1/sessions/{quote(session_id, safe='')}:reset"))[
+                    "reset"
+                ]
+            )
 
         return await self._call(call)
 

@@ -74,7 +74,9 @@ def add_inspector_routes(app: FastAPI, core: GatewayCore) -> None:
         found = await inspector().history.sessions(tenant, min(limit, max_sessions))
         return SessionsResponse(sessions=found)
 
-    @app.get("/v1/sessions/{session_id}/decisions", response_model=DecisionsResponse, responses=_READ_ERRORS)
+    @app.get(
+        "/v1/sessions/{session_id:path}/decisions", response_model=DecisionsResponse, responses=_READ_ERRORS
+    )
     async def decisions(
         session_id: SessionId,
         authorization: Authorization = None,
@@ -85,7 +87,9 @@ def add_inspector_routes(app: FastAPI, core: GatewayCore) -> None:
         found = await inspector().history.decisions(tenant, session_id, min(limit, max_decisions))
         return DecisionsResponse(session_id=session_id, decisions=found)
 
-    @app.get("/v1/sessions/{session_id}/frames/{seq}", response_class=Response, responses=_FRAME_RESPONSES)
+    @app.get(
+        "/v1/sessions/{session_id:path}/frames/{seq}", response_class=Response, responses=_FRAME_RESPONSES
+    )
     async def frame(session_id: SessionId, seq: Seq, authorization: Authorization = None) -> Response:
         """The frame step ``seq`` carried, as it was sent (while it is among the session's last frames)."""
         tenant = core.authenticate(authorization)
@@ -100,7 +104,9 @@ def add_inspector_routes(app: FastAPI, core: GatewayCore) -> None:
         )
 
     @app.get(
-        "/v1/sessions/{session_id}/frames/{seq}/overlay", response_model=FrameOverlay, responses=_READ_ERRORS
+        "/v1/sessions/{session_id:path}/frames/{seq}/overlay",
+        response_model=FrameOverlay,
+        responses=_READ_ERRORS,
     )
     async def overlay(session_id: SessionId, seq: Seq, authorization: Authorization = None) -> FrameOverlay:
         """What is drawn over the frame: boxes (frame pixels), classes, regions, traffic lights and colours."""
@@ -111,7 +117,7 @@ def add_inspector_routes(app: FastAPI, core: GatewayCore) -> None:
         return stored.overlay
 
     # Not in the OpenAPI description: a stream that never ends is no schema-testable operation.
-    @app.get("/v1/sessions/{session_id}/events", include_in_schema=False)
+    @app.get("/v1/sessions/{session_id:path}/events", include_in_schema=False)
     async def events(session_id: SessionId, authorization: Authorization = None) -> StreamingResponse:
         """Server-sent events: ``event: decision`` (data: the history entry, id: its seq) for each new
         decision; ``event: lagged`` when this viewer fell behind and dropped some (re-read the history);
@@ -145,7 +151,7 @@ def add_inspector_routes(app: FastAPI, core: GatewayCore) -> None:
     async def ui_sessions() -> HTMLResponse:
         return _page("Sessions", auth_on, None)
 
-    @app.get("/ui/sessions/{session_id}", response_class=HTMLResponse, include_in_schema=False)
+    @app.get("/ui/sessions/{session_id:path}", response_class=HTMLResponse, include_in_schema=False)
     async def ui_session(session_id: SessionId) -> HTMLResponse:
         return _page(session_id, auth_on, session_id)
 

@@ -56,7 +56,7 @@ def create_app(settings: ServerSettings, core: GatewayCore) -> FastAPI:
         results = await core.check_batch(tenant, [r.as_input(limit) for r in request.steps])
         return model_response(BatchResponse(results=results))
 
-    @app.post("/v1/sessions/{session_id}:reset", responses=RESET_ERRORS)
+    @app.post("/v1/sessions/{session_id:path}:reset", responses=RESET_ERRORS)
     async def reset(session_id: SessionId, authorization: Authorization = None) -> dict[str, bool]:
         tenant = core.authenticate(authorization)
         return {"reset": await core.reset(tenant, session_id)}

@@ -38,12 +38,13 @@ async def test_async_rest_client(live_server: str) -> None:
 
 
 async def test_sync_rest_client_in_a_thread(live_server: str) -> None:
-    def run() -> tuple[str, bool]:
+    def run() -> tuple[str, bool, bool]:
         with GuardClient(live_server, api_key=KEYS["rival"]) as guard:
             d = guard.check({**RED, "session_id": "sync"})
-            return d.action.longitudinal, guard.reset("sync")
+            guard.check({**RED, "session_id": "fleet/car?7"})  # reserved characters in the id
+            return d.action.longitudinal, guard.reset("sync"), guard.reset("fleet/car?7")
 
-    assert await asyncio.to_thread(run) == ("stop", True)
+    assert await asyncio.to_thread(run) == ("stop", True, True)
 
 
 async def test_unreachable_server_is_not_ready_after_retries() -> None:

@@ -274,6 +274,27 @@ async def test_reset_forgets_the_history(client: httpx.AsyncClient) -> None:
     assert (await client.get("/v1/sessions", headers=h)).json()["sessions"] == []
 
 
+async def test_session_ids_with_slashes_and_other_reserved_characters(client: httpx.AsyncClient) -> None:
+    """Session ids are any string up to 256 characters: one with '/', '?', '#' or '%' in it can be read and
+    reset over REST, percent-encoded (as the UI and the Python client send it) or, for '/', as is."""
+    from urllib.parse import quote
+
+    h = auth("acme")
+    for sid in ("fleet/car-7", "a?b#c%d", "x/decisions"):
+        r = await client.post("/v1/guard/check", json={**RED, "session_id": sid}, headers=h)
+        assert r.status_code == 200 and r.json()["session_id"] == sid
+        encoded = quote(sid, safe="")
+        decisions = await client.get(f"/v1/sessions/{encoded}/decisions", headers=h)
+        assert decisions.status_code == 200, (sid, decisions.text)
+        assert [d["decision"]["session_id"] for d in decisions.json()["decisions"]] == [sid]
+        assert (await client.get(f"/ui/sessions/{encoded}")).status_code == 200
+        reset = await client.post(f"/v1/sessions/{encoded}:reset", headers=h)
+        assert reset.status_code == 200 and reset.json() == {"reset": True}, sid
+    r = await client.post("/v1/guard/check", json={**RED, "session_id": "fleet/car-8"}, headers=h)
+    assert (await client.post("/v1/sessions/fleet/car-8:reset", headers=h)).json() == {"reset": True}
+    assert (await client.post("/v1/sessions/fleet/car-8:reset", headers=h)).json() == {"reset": False}
+
+
 class BrokenHistory(MemoryDecisionHistory):
     async def record(self, tenant: str, entry: HistoryEntry, frame: StoredFrame | None) -> None:
         raise RuntimeError("disk on fire")
