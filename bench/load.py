@@ -162,6 +162,7 @@ async def run_load(
         stop = asyncio.Event()
         sampler = asyncio.create_task(_sample_rss(server, rss, stop))
         started = time.perf_counter()
+        driver_cpu0 = time.process_time()
         stop_at = started + duration_s
         try:
             await asyncio.wait_for(
@@ -175,11 +176,13 @@ async def run_load(
             )
         finally:
             elapsed = time.perf_counter() - started
+            driver_cpu = (time.process_time() - driver_cpu0) / elapsed
             stop.set()
             await sampler
             for client in clients.values():
                 await client.aclose()
         rss.append((round(elapsed, 1), server.rss_mb()))
+        server_side = _server_quantiles(await asyncio.to_thread(_scrape, server.port))
         verified = await _verify(logs, url, prefix)
     finally:
         server.stop()
@@ -198,6 +201,10 @@ async def run_load(
         "median_ms": round(latencies[len(latencies) // 2] * 1000, 2) if latencies else None,
         "p99_ms": round(latencies[int(0.99 * (len(latencies) - 1))] * 1000, 2) if latencies else None,
         "max_ms": round(latencies[-1] * 1000, 2) if latencies else None,
+        # The same decisions timed inside the server (guardad_request_seconds, so bucket bounds), and how busy
+        # the driver was: driver-side tails that the server does not show are the driver's own queueing.
+        "server_side_ms": server_side,
+        "driver_cpu": round(driver_cpu, 2),
         "errors": len(errors),
         "error_samples": errors[:10],
         "degraded": sum(log.degraded for log in logs),
@@ -211,6 +218,37 @@ async def run_load(
         "rss_samples": rss,
         **verified,
     }
+
+
+def _scrape(port: int) -> str:
+    import urllib.request
+
+    with urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=5.0) as r:
+        text: str = r.read().decode()
+    return text
+
+
+def _server_quantiles(metrics: str) -> dict[str, float | None]:
+    """Median and p99 of the check requests as the server timed them: the upper bound (ms) of the histogram
+    bucket each quantile falls in (all transports and statuses together)."""
+    buckets: dict[float, float] = {}
+    for line in metrics.splitlines():
+        if not line.startswith("guardad_request_seconds_bucket{") or "heck" not in line.split("}")[0]:
+            continue
+        labels, value = line.rsplit(" ", 1)
+        le = labels.split('le="', 1)[1].split('"', 1)[0]
+        bound = float("inf") if le == "+Inf" else float(le)
+        buckets[bound] = buckets.get(bound, 0.0) + float(value)
+    bounds = sorted(buckets)
+    total = buckets[bounds[-1]] if bounds else 0.0
+
+    def quantile(q: float) -> float | None:
+        for b in bounds:
+            if total and buckets[b] >= q * total:
+                return None if b == float("inf") else round(b * 1000.0, 3)
+        return None
+
+    return {"median_le": quantile(0.5), "p99_le": quantile(0.99), "count": total}
 
 
 def passed(result: dict[str, Any]) -> bool:
@@ -237,6 +275,10 @@ def _markdown(r: dict[str, Any]) -> str:
         f"{r['max_ms']} | {r['errors']} | {r['degraded']} | {r['window_steps_checked']} | {r['problem_count']} | "
         f"{r['rss_mb']['first']} / {r['rss_mb']['after_warmup']} / {r['rss_mb']['peak']} / {r['rss_mb']['last']} | "
         f"{r['rss_growth_after_warmup_mb']} |\n\n"
+        "Latency above is the driver's, from each step's scheduled send. Inside the server (guardad_request_seconds, "
+        f"bucket bounds) the median was ≤ {r['server_side_ms']['median_le']} ms and p99 ≤ "
+        f"{r['server_side_ms']['p99_le']} ms; the driver process was busy {r['driver_cpu']:.0%} of the time "
+        "(a driver-side tail the server does not show is the driver's own queueing).\n\n"
         f"Verdict: {'passed' if r['passed'] else '**failed**'} (0 errors, every decision answered, every "
         "session's window equal to the newest steps sent, in order and with the content sent, RSS growth after "
         f"warm-up ≤ {RSS_GROWTH_LIMIT_MB:.0f} MB).\n"
