@@ -12,6 +12,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, generate_latest
 from pydantic import BaseModel
+from starlette.convertors import CONVERTOR_TYPES, Convertor, register_url_convertor
 from starlette.exceptions import HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
@@ -88,6 +89,25 @@ def add_metrics_route(app: FastAPI, registry: CollectorRegistry) -> None:
     @app.get("/metrics", response_class=Response, responses=METRICS_RESPONSES)
     async def metrics() -> Response:
         return Response(generate_latest(registry), media_type=CONTENT_TYPE_LATEST)
+
+
+class _SessionIdConvertor(Convertor[str]):
+    """A session id in a URL path: any characters, '/' and line breaks included (ids are free-form strings up
+    to 256 characters; Starlette's ``path`` convertor stops at a line break)."""
+
+    regex = "(?s:.+)"
+
+    def convert(self, value: str) -> str:
+        return value
+
+    def to_string(self, value: str) -> str:
+        return value
+
+
+def register_session_id_convertor() -> None:
+    """Make ``{name:session_id}`` usable in route paths (idempotent; Starlette keeps convertors globally)."""
+    if "session_id" not in CONVERTOR_TYPES:
+        register_url_convertor("session_id", _SessionIdConvertor())
 
 
 def model_response(model: BaseModel) -> Response:

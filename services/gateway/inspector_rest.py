@@ -75,7 +75,9 @@ def add_inspector_routes(app: FastAPI, core: GatewayCore) -> None:
         return SessionsResponse(sessions=found)
 
     @app.get(
-        "/v1/sessions/{session_id:path}/decisions", response_model=DecisionsResponse, responses=_READ_ERRORS
+        "/v1/sessions/{session_id:session_id}/decisions",
+        response_model=DecisionsResponse,
+        responses=_READ_ERRORS,
     )
     async def decisions(
         session_id: SessionId,
@@ -88,7 +90,9 @@ def add_inspector_routes(app: FastAPI, core: GatewayCore) -> None:
         return DecisionsResponse(session_id=session_id, decisions=found)
 
     @app.get(
-        "/v1/sessions/{session_id:path}/frames/{seq}", response_class=Response, responses=_FRAME_RESPONSES
+        "/v1/sessions/{session_id:session_id}/frames/{seq}",
+        response_class=Response,
+        responses=_FRAME_RESPONSES,
     )
     async def frame(session_id: SessionId, seq: Seq, authorization: Authorization = None) -> Response:
         """The frame step ``seq`` carried, as it was sent (while it is among the session's last frames)."""
@@ -104,7 +108,7 @@ def add_inspector_routes(app: FastAPI, core: GatewayCore) -> None:
         )
 
     @app.get(
-        "/v1/sessions/{session_id:path}/frames/{seq}/overlay",
+        "/v1/sessions/{session_id:session_id}/frames/{seq}/overlay",
         response_model=FrameOverlay,
         responses=_READ_ERRORS,
     )
@@ -117,7 +121,7 @@ def add_inspector_routes(app: FastAPI, core: GatewayCore) -> None:
         return stored.overlay
 
     # Not in the OpenAPI description: a stream that never ends is no schema-testable operation.
-    @app.get("/v1/sessions/{session_id:path}/events", include_in_schema=False)
+    @app.get("/v1/sessions/{session_id:session_id}/events", include_in_schema=False)
     async def events(session_id: SessionId, authorization: Authorization = None) -> StreamingResponse:
         """Server-sent events: ``event: decision`` (data: the history entry, id: its seq) for each new
         decision; ``event: lagged`` when this viewer fell behind and dropped some (re-read the history);
@@ -151,7 +155,7 @@ def add_inspector_routes(app: FastAPI, core: GatewayCore) -> None:
     async def ui_sessions() -> HTMLResponse:
         return _page("Sessions", auth_on, None)
 
-    @app.get("/ui/sessions/{session_id:path}", response_class=HTMLResponse, include_in_schema=False)
+    @app.get("/ui/sessions/{session_id:session_id}", response_class=HTMLResponse, include_in_schema=False)
     async def ui_session(session_id: SessionId) -> HTMLResponse:
         return _page(session_id, auth_on, session_id)
 

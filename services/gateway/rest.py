@@ -15,6 +15,7 @@ from services.core.rest import (
     error_responses,
     install_error_handlers,
     model_response,
+    register_session_id_convertor,
 )
 from services.core.settings import ServerSettings
 from services.gateway.core import GatewayCore
@@ -34,6 +35,7 @@ RESET_ERRORS = error_responses(*_AUTH, 503)
 
 
 def create_app(settings: ServerSettings, core: GatewayCore) -> FastAPI:
+    register_session_id_convertor()  # before any route path that uses it is compiled
     app = FastAPI(
         title="GuardAD",
         version="0.1.0",
@@ -56,7 +58,7 @@ def create_app(settings: ServerSettings, core: GatewayCore) -> FastAPI:
         results = await core.check_batch(tenant, [r.as_input(limit) for r in request.steps])
         return model_response(BatchResponse(results=results))
 
-    @app.post("/v1/sessions/{session_id:path}:reset", responses=RESET_ERRORS)
+    @app.post("/v1/sessions/{session_id:session_id}:reset", responses=RESET_ERRORS)
     async def reset(session_id: SessionId, authorization: Authorization = None) -> dict[str, bool]:
         tenant = core.authenticate(authorization)
         return {"reset": await core.reset(tenant, session_id)}

@@ -5,6 +5,7 @@ No transport code here: REST routes and the gRPC servicer convert their wire typ
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import time
 from collections import OrderedDict
@@ -50,7 +51,14 @@ class Verdict:
         """The last ``k - 1`` earlier steps: with the current one, the model's last k observations."""
         if k <= 1:
             return ()
-        return tuple(Step.model_validate_json(o) for o in self.earlier[-(k - 1) :])
+        return tuple(_observation(o) for o in self.earlier[-(k - 1) :])
+
+
+@functools.lru_cache(maxsize=1024)
+def _observation(step_json: str) -> Step:
+    """An earlier step as sent, parsed once: a violation after a violation shows the model the same steps
+    again, and the (frozen) steps are safe to share."""
+    return Step.model_validate_json(step_json)
 
 
 # The gateway's hook between deciding and storing: the logic's verdict -> the final decision (revision).

@@ -280,7 +280,7 @@ async def test_session_ids_with_slashes_and_other_reserved_characters(client: ht
     from urllib.parse import quote
 
     h = auth("acme")
-    for sid in ("fleet/car-7", "a?b#c%d", "x/decisions"):
+    for sid in ("fleet/car-7", "a?b#c%d", "x/decisions", "line\nbreak/é"):
         r = await client.post("/v1/guard/check", json={**RED, "session_id": sid}, headers=h)
         assert r.status_code == 200 and r.json()["session_id"] == sid
         encoded = quote(sid, safe="")
