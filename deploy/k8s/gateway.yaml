@@ -56,11 +56,11 @@ spec:
             - name: GUARDAD_GRPC_PORT
               value: "50051"
             - name: GUARDAD_GATEWAY_LOGIC_TARGET
-              value: logic:50051
+              value: dns:///logic:50051
             - name: GUARDAD_GATEWAY_PERCEPTION_TARGET
-              value: perception:50051
+              value: dns:///perception:50051
             - name: GUARDAD_GATEWAY_REVISION_TARGET
-              value: revision:50051
+              value: dns:///revision:50051
             # Per call to logic / perception; revision is bounded by its own deadline.
             - name: GUARDAD_GATEWAY_REMOTE_TIMEOUT_S
               value: "1.0"

@@ -103,6 +103,9 @@ metadata:
     app.kubernetes.io/name: revision
 spec:
   type: ClusterIP
+  # Headless: DNS answers every ready pod, so the gateway's round_robin gRPC client (dns:/// target)
+  # spreads its calls over all replicas instead of pinning one connection to one pod.
+  clusterIP: None
   selector:
     app.kubernetes.io/name: revision
   ports:

@@ -96,6 +96,9 @@ class ReadinessHealth(HealthServicer):
         return await super().Check(request, context)
 
 
+_MAX_CONNECTION_AGE_MS = 5 * 60 * 1000
+
+
 def build_grpc_server(
     address: str,
     register: Callable[[grpc.aio.Server], None],
@@ -115,6 +118,9 @@ def build_grpc_server(
         options=[
             ("grpc.max_receive_message_length", max_message_bytes),
             ("grpc.max_send_message_length", max_message_bytes),
+            # Ask clients to reconnect after a while (GOAWAY; calls and streams in flight finish, there is no
+            # grace limit), so round_robin clients re-resolve and spread over replicas added since.
+            ("grpc.max_connection_age_ms", _MAX_CONNECTION_AGE_MS),
         ],
     )
     register(server)

@@ -32,7 +32,8 @@ class GrpcRevisionClient:
     ) -> None:
         self.settings = settings or RevisionSettings()
         self.slack_ms = slack_ms
-        self._channel = grpc.aio.insecure_channel(address)
+        # round_robin: a dns:/// target with several addresses (a headless Service) spreads the calls.
+        self._channel = grpc.aio.insecure_channel(address, options=[("grpc.lb_policy_name", "round_robin")])
         self._stub = revision_pb2_grpc.RevisionStub(self._channel)
         self._local = RevisionCore(self.settings)  # no model: the fallback only
 

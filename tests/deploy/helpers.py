@@ -187,6 +187,6 @@ def k8s_documents() -> Iterator[tuple[Path, dict[str, Any]]]:
 
 
 def split_target(target: str) -> tuple[str, int]:
-    host, _, port = target.rpartition(":")
+    host, _, port = target.removeprefix("dns:///").rpartition(":")
     assert host and port.isdigit(), f"{target!r} is not host:port"
     return host, int(port)

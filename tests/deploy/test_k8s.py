@@ -167,8 +167,11 @@ def test_gateway_is_wired_to_the_services(docs: list[dict[str, Any]]) -> None:
     (container,) = workloads(docs)["gateway"]["spec"]["template"]["spec"]["containers"]
     env = env_of(container)
     for var, target in TARGET_ENV.items():
+        # dns:/// and a headless Service: the round_robin client sees every replica, not one ClusterIP.
+        assert env[var].startswith("dns:///"), f"{var}: {env[var]!r} is not a dns:/// target"
         host, port = split_target(env[var])
         assert host == target
+        assert services[host]["spec"].get("clusterIP") == "None", f"Service {host} is not headless"
         grpc = [p for p in services[host]["spec"]["ports"] if p["name"] == "grpc"]
         assert grpc and grpc[0]["port"] == port, f"{var}: Service {host} has no grpc port {port}"
     assert float(env["GUARDAD_GATEWAY_REMOTE_TIMEOUT_S"]) > 0
