@@ -38,21 +38,34 @@ def status_code(exc: GuardError) -> grpc.StatusCode:
 class ErrorInterceptor(grpc.aio.ServerInterceptor):
     """Maps exceptions raised by unary-response handlers to gRPC statuses (see the module docstring)."""
 
+    def __init__(self) -> None:
+        # Guarded handlers by method (they depend on the method only); only methods the server has are kept.
+        self._wrapped: dict[str, Handler] = {}
+
     async def intercept_service(
         self,
         continuation: Callable[[grpc.HandlerCallDetails], Awaitable[Handler | None]],
         handler_call_details: grpc.HandlerCallDetails,
     ) -> Handler | None:
+        method = handler_call_details.method
+        wrapped = self._wrapped.get(method)
+        if wrapped is not None:
+            return wrapped
         handler = await continuation(handler_call_details)
         if handler is None:
             return handler
-        method = handler_call_details.method
-        # Streaming-response handlers (health Watch, reflection) are passed through unchanged.
-        if handler.unary_unary is not None:
-            return handler._replace(unary_unary=_guarded(handler.unary_unary, method))  # type: ignore[attr-defined,no-any-return]  # a namedtuple
-        if handler.stream_unary is not None:
-            return handler._replace(stream_unary=_guarded(handler.stream_unary, method))  # type: ignore[attr-defined,no-any-return]  # a namedtuple
-        return handler
+        wrapped = _guard(handler, method)
+        self._wrapped[method] = wrapped
+        return wrapped
+
+
+def _guard(handler: Handler, method: str) -> Handler:
+    # Streaming-response handlers (health Watch, reflection) are passed through unchanged.
+    if handler.unary_unary is not None:
+        return handler._replace(unary_unary=_guarded(handler.unary_unary, method))  # type: ignore[attr-defined,no-any-return]  # a namedtuple
+    if handler.stream_unary is not None:
+        return handler._replace(stream_unary=_guarded(handler.stream_unary, method))  # type: ignore[attr-defined,no-any-return]  # a namedtuple
+    return handler
 
 
 def _guarded(behavior: Callable[..., Any], method: str) -> Callable[[Any, Context], Awaitable[Any]]:

@@ -129,16 +129,29 @@ class RequestMetricsInterceptor(grpc.aio.ServerInterceptor):
 
     def __init__(self, metrics: GatewayMetrics) -> None:
         self.metrics = metrics
+        # Wrapped handlers by method: they depend on the method only, and wrapping on every call was a
+        # measured cost. Only methods the server has are kept (a client cannot grow this with made-up names).
+        self._wrapped: dict[str, Handler] = {}
 
     async def intercept_service(
         self,
         continuation: Callable[[grpc.HandlerCallDetails], Awaitable[Handler | None]],
         handler_call_details: grpc.HandlerCallDetails,
     ) -> Handler | None:
+        wrapped = self._wrapped.get(handler_call_details.method)
+        if wrapped is not None:
+            return wrapped
         handler = await continuation(handler_call_details)
-        if handler is None or handler.unary_unary is None:
+        if handler is None:
             return handler
-        method = handler_call_details.method.rsplit("/", 1)[-1]
+        wrapped = self._wrap(handler, handler_call_details.method)
+        self._wrapped[handler_call_details.method] = wrapped
+        return wrapped
+
+    def _wrap(self, handler: Handler, full_method: str) -> Handler:
+        if handler.unary_unary is None:
+            return handler
+        method = full_method.rsplit("/", 1)[-1]
         inner: Callable[..., Awaitable[object]] = handler.unary_unary  # an aio handler: a coroutine function
         requests = self.metrics.requests
 
