@@ -52,7 +52,8 @@ format: install
 bench: install
 	PYTHONPATH=. $(PY) -m bench
 
-# The standard closed-loop suite (highway-env): tables and plots in results/eval (about 15 minutes).
+# The standard closed-loop suite (highway-env, then the SUMO junction tier): tables and plots in results/eval
+# (results.md, summary.json, sumo.md, PNGs; at most about 15 minutes on 2 cores).
 eval: install
 	SDL_VIDEODRIVER=offscreen $(PY) -m services.eval.cli --suite standard --out results/eval --workers 2
 

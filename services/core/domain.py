@@ -130,6 +130,19 @@ class EgoState(_Model):
     speed: Annotated[float, Field(ge=0.0, allow_inf_nan=False)] | None = Field(
         default=None, description="Ego speed in m/s."
     )
+    path: tuple[Vec2, ...] | None = Field(
+        default=None,
+        min_length=2,
+        max_length=128,
+        description=(
+            "The ego's intended path ahead (its route through the next metres, e.g. a turn through a junction) "
+            "as a polyline in the ego frame [x_forward_m, y_left_m], nearest point first. Regions and the path "
+            "cues follow it; absent: straight ahead."
+        ),
+    )
+    in_junction: bool | None = Field(
+        default=None, description="The ego is inside a junction (past its stop line); Ego_In_Junction."
+    )
 
 
 class Action(_Model):

@@ -66,7 +66,11 @@ def step_from_proto(message: types_pb2.Step, *, where: str = "step") -> Step:
             "traffic_light": message.environment.traffic_light or TrafficLight.NONE.value,
             "signs": list(message.environment.signs),
         },
-        "ego": {"speed": opt(message.ego, "speed")},
+        "ego": {
+            "speed": opt(message.ego, "speed"),
+            "path": [(v.x, v.y) for v in message.ego.path] or None,
+            "in_junction": opt(message.ego, "in_junction"),
+        },
         "query": opt(message, "query"),
     }
     return validate(Step, data, where)
@@ -96,7 +100,11 @@ def step_to_proto(step: Step) -> types_pb2.Step:
             traffic_light=step.environment.traffic_light.value,
             signs=[s.value for s in step.environment.signs],
         ),
-        ego=types_pb2.EgoState(speed=step.ego.speed),
+        ego=types_pb2.EgoState(
+            speed=step.ego.speed,
+            path=[types_pb2.Vec2(x=x, y=y) for x, y in step.ego.path or ()],
+            in_junction=step.ego.in_junction,
+        ),
         query=step.query,
     )
     return message

@@ -6,14 +6,16 @@ x forward, y **left**. :func:`to_ego_frame` does that conversion (rotation by th
 y); it is the one place it happens, and the tests pin it.
 
 Observations are highway-env's ``Kinematics`` rows (absolute, unnormalised ``x, y, vx, vy, heading``), never
-frames. Lanes are 4 m wide in highway-env, so the guard runs with ``lane_half_width_m=2.0`` here.
+frames. Lanes are 4 m wide in highway-env, so the guard runs with ``lane_half_width_m=2.0`` here. In
+intersection-like environments (no lane changes) the steps also carry the ego's planned route ahead as
+``ego.path`` and whether it is on a junction lane as ``ego.in_junction``.
 """
 
 from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -34,6 +36,9 @@ Meta = Literal["LANE_LEFT", "IDLE", "LANE_RIGHT", "FASTER", "SLOWER"]
 META_ACTIONS: tuple[Meta, ...] = ("LANE_LEFT", "IDLE", "LANE_RIGHT", "FASTER", "SLOWER")
 LANE_WIDTH_M = 4.0  # highway-env's StraightLane.DEFAULT_WIDTH
 LANE_HALF_WIDTH_M = LANE_WIDTH_M / 2.0
+PATH_M = (
+    40.0  # how much of its planned route ahead the ego tells the guard (ego.path), intersection-like envs
+)
 VEHICLE_LENGTH_M = 5.0
 FEATURES = ("presence", "x", "y", "vx", "vy", "heading")
 OBSERVATION: dict[str, Any] = {
@@ -87,6 +92,8 @@ class Scene:
     lateral: bool = True  # the environment accepts lane changes
     available: tuple[Meta, ...] = META_ACTIONS
     world: dict[str, float] = field(default_factory=dict)  # ego world pose, for logs
+    path: tuple[tuple[float, float], ...] | None = None  # the ego's planned route ahead, ego frame (ego.path)
+    in_junction: bool | None = None  # intersection-like environments: the ego is on a junction lane
 
     def in_lane(self, offset: int) -> tuple[Other, ...]:
         """Vehicles in the lane ``offset`` lanes to the ego's left (+1), own lane (0) or right (-1)."""
@@ -178,7 +185,7 @@ def to_step(
         timestamp=timestamp,
         action=action,
         entities=entities,
-        ego=EgoState(speed=round(scene.ego_speed, 3)),
+        ego=EgoState(speed=round(scene.ego_speed, 3), path=scene.path, in_junction=scene.in_junction),
         query=query,
     )
 
@@ -241,13 +248,50 @@ class HighwayEnv:
             lanes = len(u.road.network.all_side_lanes(vehicle.target_lane_index))
         names = {index: name for name, index in actions.items()}
         available = tuple(names[i] for i in u.action_type.get_available_actions() if i in names)
-        return scene_from_observation(
+        scene = scene_from_observation(
             self._obs,
             lane=lane,
             lanes=lanes,
             lateral=lateral,
             available=tuple(a for a in META_ACTIONS if a in available),
         )
+        if lateral:
+            return scene  # multi-lane roads: the route is the lane, straight ahead (no ego.path)
+        return replace(
+            scene, path=self.route_ahead(), in_junction=str(vehicle.lane_index[0]).startswith("ir")
+        )
+
+    def route_ahead(
+        self, length: float = PATH_M, step: float = 2.0
+    ) -> tuple[tuple[float, float], ...] | None:
+        """The ego's planned route ahead (its current lane, then the lanes of its route), sampled every
+        ``step`` metres along the lane centres, in the ego frame."""
+        u = self.unwrapped
+        vehicle = u.vehicle
+        network = u.road.network
+        index = vehicle.lane_index
+        lane = network.get_lane(index)
+        s = float(lane.local_coordinates(vehicle.position)[0])
+        route = [tuple(r) for r in (getattr(vehicle, "route", None) or [])]
+        ex, ey = (float(c) for c in vehicle.position)
+        heading = float(vehicle.heading)
+        points = [(0.0, 0.0)]
+        left = length
+        for _ in range(6):
+            while s < lane.length and left > 0.0:
+                s = min(s + step, float(lane.length))
+                left -= step
+                wx, wy = (float(c) for c in lane.position(s, 0.0))
+                x, y = to_ego_frame(wx - ex, wy - ey, heading)
+                points.append((round(x, 2), round(y, 2)))
+            if left <= 0.0:
+                break
+            following = [r for r in route if r[0] == index[1]]
+            if not following:
+                break
+            index = following[0]
+            lane, s = network.get_lane(index), 0.0
+        return tuple(points) if len(points) >= 2 else None
 
     def step(self, meta: Meta) -> tuple[Scene, bool, bool, dict[str, Any]]:
         """Apply a meta-action (one the environment lacks, e.g. a lane change at an intersection, is IDLE).

@@ -2,8 +2,12 @@
 
 guardad eval --suite standard --out results/eval --workers 2
 guardad eval --env highway-fast-v0 --policy expert:0.1 --mode off --mode guardad --seeds 10
+guardad eval --env sumo-junction --mode off --mode guardad --seeds 30         # the SUMO junction tier
 guardad eval --policy llm --llm-local --mode off --mode guardad --seeds 2     # slow: a real LLM per step
 guardad eval --url http://127.0.0.1:8080 ...                                  # a running guard server
+
+Modes: off, static (n=1), conservative, constrained, guardad (n=4, reprompt), nN (order N), kK (GuardAD with
+the last K observations sent on re-query; only an LLM endpoint reads them).
 """
 
 from __future__ import annotations
@@ -19,17 +23,24 @@ from pathlib import Path
 from services.eval.guard import MODES, SWEEP_NS, mode, sweep_mode
 from services.eval.metrics import summarize
 from services.eval.report import write
-from services.eval.runner import Job, run_jobs, stderr_progress
+from services.eval.runner import Episode, Job, run_jobs, stderr_progress
+from services.eval.sumo import ENV_NAME as SUMO_ENV
+from services.eval.sumo import SumoEpisode
 
 NOISY_MODES = ("off", "static", "conservative", "constrained", "guardad") + tuple(
     sweep_mode(n).name for n in SWEEP_NS if sweep_mode(n).name not in MODES
 )
 
 
+SUMO_SEEDS = 30
+SUMO_MODES = ("off", "static", "guardad")
+
+
 def standard_suite(seeds: int = 50, seed_start: int = 0) -> list[tuple[str, str, str, int]]:
     """(env, policy, mode, seeds) of ``make eval``: highway-fast-v0 with the noisy expert (p=0.1) in every
     mode and the n-sweep, the safe expert (p=0) off and guarded (minimal intervention), always-accelerate and
-    random off/static/guardad (20 seeds); intersection-v0 (duration 20) with the noisy expert in every mode."""
+    random off/static/guardad (20 seeds); intersection-v0 (duration 20) with the noisy expert in every mode;
+    the SUMO junction tier (30 seeds) with the noisy expert off/static/guardad and the safe expert off/guardad."""
     suite = [("highway-fast-v0", "expert:0.1", m, seeds) for m in NOISY_MODES]
     suite += [("highway-fast-v0", "expert:0", m, seeds) for m in ("off", "guardad")]
     suite += [
@@ -38,6 +49,8 @@ def standard_suite(seeds: int = 50, seed_start: int = 0) -> list[tuple[str, str,
         for m in ("off", "static", "guardad")
     ]
     suite += [("intersection-v0", "expert:0.1", m, seeds) for m in NOISY_MODES]
+    suite += [(SUMO_ENV, "expert:0.1", m, min(seeds, SUMO_SEEDS)) for m in SUMO_MODES]
+    suite += [(SUMO_ENV, "expert:0", m, min(seeds, SUMO_SEEDS)) for m in ("off", "guardad")]
     return suite
 
 
@@ -55,6 +68,8 @@ def _jobs(
     jobs = []
     for env, policy, m, n in plan:
         mode(m)  # validate early
+        if env == SUMO_ENV:
+            continue  # run by run_sumo
         seeds = list(range(args.seed_start, args.seed_start + n))
         for i in range(0, len(seeds), args.chunk):
             jobs.append(
@@ -73,6 +88,42 @@ def _jobs(
     return jobs
 
 
+def _sumo_noise(policy: str) -> float:
+    name, _, arg = policy.partition(":")
+    if name != "expert":
+        raise ValueError(f"the SUMO tier drives its own rule expert: expert[:P], not {policy!r}")
+    return float(arg) if arg else 0.1
+
+
+def run_sumo(
+    plan: Sequence[tuple[str, str, str, int]], args: argparse.Namespace, *, quiet: bool
+) -> list[SumoEpisode]:
+    """The plan's SUMO entries (in this process: libsumo is one simulation per process), grouped by noise."""
+    import asyncio
+
+    from services.eval.sumo import run_suite
+
+    groups: dict[tuple[float, int], list[str]] = {}
+    for env, policy, m, n in plan:
+        if env == SUMO_ENV:
+            groups.setdefault((_sumo_noise(policy), n), []).append(m)
+    out: list[SumoEpisode] = []
+    for (p, n), modes in groups.items():
+        seeds = range(args.seed_start, args.seed_start + n)
+        out += asyncio.run(
+            run_suite(modes, seeds, p=p, url=args.url, progress=None if quiet else stderr_progress)
+        )
+    return out
+
+
+def _guard_note(url: str | None, llm_url: str | None, plan: Sequence[tuple[str, str, str, int]]) -> str:
+    if url:
+        return f"at {url}"
+    if llm_url and any(p == "llm" for _, p, _, _ in plan):
+        return "in process (build_gateway); reprompt re-queries the LLM driver's model through the revision service"
+    return "in process (build_gateway, no model endpoint: reprompt re-queries the policy caller-side)"
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="guardad eval", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -80,7 +131,11 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--suite", choices=["standard", "smoke"], help="a predefined plan (overrides env/policy/mode)"
     )
-    p.add_argument("--env", action="append", help="highway-env id (repeatable; default highway-fast-v0)")
+    p.add_argument(
+        "--env",
+        action="append",
+        help=f"highway-env id, or {SUMO_ENV} (the SUMO tier) (repeatable; default highway-fast-v0)",
+    )
     p.add_argument(
         "--policy",
         action="append",
@@ -148,19 +203,34 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 2
         try:
             jobs = _jobs(plan, args, llm_url)
+            for env, policy, _, _ in plan:
+                if env == SUMO_ENV:
+                    _sumo_noise(policy)
         except ValueError as exc:
             print(f"guardad eval: {exc}", file=sys.stderr)
             return 2
         workers = 1 if llm_url else args.workers  # one LLM server slot: no point in parallel episodes
         started = time.perf_counter()
-        episodes = run_jobs(jobs, workers=workers, progress=None if args.quiet else stderr_progress)
+        episodes: list[Episode] = run_jobs(
+            jobs, workers=workers, progress=None if args.quiet else stderr_progress
+        )
+        sumo_episodes = run_sumo(plan, args, quiet=args.quiet)
+        episodes += [e.episode for e in sumo_episodes]
         elapsed = time.perf_counter() - started
     summaries = summarize(episodes)
     notes = (
-        f"{len(episodes)} episodes in {elapsed:.0f} s ({workers} worker(s)); guard "
-        f"{'at ' + args.url if args.url else 'in process (build_gateway, no model endpoint: reprompt re-queries the policy caller-side)'}."
+        f"{len(episodes)} episodes in {elapsed:.0f} s ({workers} worker(s) for highway-env"
+        f"{', the SUMO tier in the main process' if sumo_episodes else ''}); guard "
+        f"{_guard_note(args.url, llm_url, plan)}."
     )
     for path in write(args.out, summaries, episodes, notes=notes, with_plots=not args.no_plots):
+        print(path)
+    if sumo_episodes:
+        from services.eval.sumo import report
+
+        text, _ = report(sumo_episodes, notes=notes)
+        path = args.out / "sumo.md"
+        path.write_text(text, encoding="utf-8")
         print(path)
     return 0
 

@@ -21,10 +21,11 @@ class Mode:
     n: int = 4
     strategy: StrategyName = "reprompt"
     enforce: bool = True
+    k: int | None = None  # observations sent on re-query (None: the server's GUARDAD_LOGIC_K)
 
     @property
     def options(self) -> CheckOptions:
-        return CheckOptions(n=self.n, strategy=self.strategy)
+        return CheckOptions(n=self.n, k=self.k, strategy=self.strategy)
 
 
 MODES: dict[str, Mode] = {
@@ -38,12 +39,15 @@ SWEEP_NS = (1, 2, 4, 8)
 
 
 def mode(name: str) -> Mode:
-    """A mode by name: the table above, or ``nN`` (GuardAD with order N, reprompt)."""
+    """A mode by name: the table above, ``nN`` (GuardAD with order N, reprompt) or ``kK`` (GuardAD, n=4, with
+    the last K observations sent on re-query)."""
     if name in MODES:
         return MODES[name]
-    if name.startswith("n") and name[1:].isdigit():
+    if name.startswith("n") and name[1:].isdigit() and int(name[1:]) >= 1:
         return Mode(name, n=int(name[1:]))
-    raise ValueError(f"unknown mode {name!r}: {', '.join(MODES)} or nN (e.g. n8)")
+    if name.startswith("k") and name[1:].isdigit() and int(name[1:]) >= 1:
+        return Mode(name, n=4, k=int(name[1:]))
+    raise ValueError(f"unknown mode {name!r}: {', '.join(MODES)}, nN (e.g. n8) or kK (e.g. k4)")
 
 
 def sweep_mode(n: int) -> Mode:
@@ -68,15 +72,21 @@ class InProcessGuard:
 
     @staticmethod
     async def create(
-        *, model_url: str = "", model_name: str = "default", rules: str | None = None
+        *,
+        model_url: str = "",
+        model_name: str = "default",
+        rules: str | None = None,
+        lane_half_width_m: float | None = None,
     ) -> InProcessGuard:
+        """The guard for one simulator: ``lane_half_width_m`` is half its lane width (default: highway-env's)."""
         from services.eval.adapters import LANE_HALF_WIDTH_M
         from services.gateway.app import build_gateway
         from services.gateway.settings import GatewaySettings
         from services.logic.settings import LogicSettings
         from services.revision.settings import RevisionSettings
 
-        logic = {"lane_half_width_m": LANE_HALF_WIDTH_M, "store": "memory"}
+        half = LANE_HALF_WIDTH_M if lane_half_width_m is None else lane_half_width_m
+        logic: dict[str, object] = {"lane_half_width_m": half, "store": "memory"}
         if rules:
             logic["rules_path"] = rules
         core = await build_gateway(

@@ -12,6 +12,9 @@ every approach; pedestrians walk over the crossing of the ego's exit arm with se
 they walk on their green, in the ego's path). The ego ignores right of way and red lights itself (speed mode
 7: safe gap to the leader, physical limits), so whether it stops is up to the policy and the guard.
 
+Steps carry the ego's route ahead as ``ego.path`` (its lane, the junction's internal lanes and its exit lane,
+from SUMO's lane shapes, in the ego frame) and ``ego.in_junction``; the guard runs with this tier's 3.6 m lanes.
+
 Events: collisions from ``simulation.getCollisions()`` (``--collision.check-junctions true``, action warn),
 red-light violations when the ego leaves its approach lane for the junction while its link shows red, arrival
 when the ego reaches the end of its route within the time limit.
@@ -28,6 +31,7 @@ import subprocess
 import tempfile
 import time
 from collections import Counter
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -43,7 +47,7 @@ from services.core.domain import (
     Step,
     TrafficLight,
 )
-from services.eval.guard import Guard, InProcessGuard, Mode, mode
+from services.eval.guard import Guard, InProcessGuard, Mode, RemoteGuard, mode
 from services.eval.metrics import Summary, mcnemar, summarize, wilson
 from services.eval.report import markdown
 from services.eval.runner import Episode, StepLog
@@ -56,6 +60,7 @@ STEP_S = 0.1  # SUMO step
 DECISION_EVERY = 5  # SUMO steps per guard decision (0.5 s)
 TIME_LIMIT_S = 60.0
 SENSOR_RANGE_M = 60.0
+PATH_M = 50.0  # how much of its route ahead the ego tells the guard (ego.path)
 ACCEL = 2.0  # m/s^2 of "accelerate"
 DECEL = 3.5  # m/s^2 of "decelerate"
 STOP_DECEL = 7.0  # m/s^2 of "stop"
@@ -288,6 +293,7 @@ class SumoScene:
     turn: Turn
     in_junction: bool
     to_junction: float | None  # distance to the junction entry while on the approach
+    path: tuple[tuple[float, float], ...] | None = None  # the ego's route ahead, ego frame (ego.path)
 
 
 def lateral_of(sc: SumoScene) -> Lateral:
@@ -315,8 +321,29 @@ def to_step(sc: SumoScene, *, session_id: str, seq: int, timestamp: float, contr
         action=ActionInput(lateral=lateral_of(sc), longitudinal=Longitudinal(control)),
         entities=entities,
         environment=Environment(traffic_light=sc.light),
-        ego=EgoState(speed=round(sc.ego_speed, 3)),
+        ego=EgoState(speed=round(sc.ego_speed, 3), path=sc.path, in_junction=sc.in_junction),
     )
+
+
+def _along(
+    shape: list[tuple[float, float]], start: float, budget: float
+) -> tuple[list[tuple[float, float]], float]:
+    """The part of a polyline from arc length ``start`` on, at most ``budget`` long; and its length."""
+    out: list[tuple[float, float]] = []
+    walked = used = 0.0
+    for (ax, ay), (bx, by) in zip(shape, shape[1:], strict=False):
+        seg = math.hypot(bx - ax, by - ay)
+        if seg <= 1e-9:
+            continue
+        lo, hi = max(start - walked, 0.0), min(start + budget - walked, seg)
+        if lo < hi:
+            f0, f1 = lo / seg, hi / seg
+            if not out:
+                out.append((ax + (bx - ax) * f0, ay + (by - ay) * f0))
+            out.append((ax + (bx - ax) * f1, ay + (by - ay) * f1))
+            used += hi - lo
+        walked += seg
+    return out, used
 
 
 class SumoJunction:
@@ -432,7 +459,50 @@ class SumoJunction:
         if road == "S2C":
             to_junction = float(self.t.lane.getLength(v.getLaneID(EGO))) - float(v.getLanePosition(EGO))
         assert self.scenario is not None
-        return SumoScene(speed, tuple(things), light, dist, self.scenario.turn, in_junction, to_junction)
+        path = tuple(
+            (round(px, 2), round(py, 2))
+            for px, py in (to_ego_frame(x - ex, y - ey, angle) for x, y in self._route_ahead())
+        )
+        return SumoScene(
+            speed,
+            tuple(things),
+            light,
+            dist,
+            self.scenario.turn,
+            in_junction,
+            to_junction,
+            path if len(path) >= 2 else None,
+        )
+
+    def _route_ahead(self, length: float = PATH_M) -> list[tuple[float, float]]:
+        """World points of the ego's route ahead: the rest of its lane, then the junction's internal lanes and
+        the next lanes of its route (SUMO's lane shapes), ``length`` metres in all."""
+        v, lanes = self.t.vehicle, self.t.lane
+        lane = str(v.getLaneID(EGO))
+        route = [str(e) for e in v.getRoute(EGO)]
+        index = int(v.getRouteIndex(EGO))
+        x, y = v.getPosition(EGO)
+        points: list[tuple[float, float]] = [(float(x), float(y))]
+        start, budget = float(v.getLanePosition(EGO)), length
+        for _ in range(8):
+            part, used = _along([(float(a), float(b)) for a, b in lanes.getShape(lane)], start, budget)
+            points += part[1:] if points and part else part
+            budget -= used
+            if budget <= 0.5:
+                break
+            links = lanes.getLinks(lane)
+            if not lane.startswith(":"):
+                edge = lane.rsplit("_", 1)[0]
+                if edge in route[index:]:
+                    index = route.index(edge, index)
+                if index + 1 >= len(route):
+                    break
+                links = [k for k in links if str(k[0]).rsplit("_", 1)[0] == route[index + 1]]
+            if not links:
+                break
+            nxt = links[0]
+            lane, start = str(nxt[4] or nxt[0]), 0.0
+        return points
 
     def step(self, control: Control) -> tuple[SumoScene | None, bool, bool]:
         """Apply a control for one decision period; returns (scene or None when the ego left, collided,
@@ -515,9 +585,13 @@ class NoisyExpert:
 
     p: float = 0.1
     burst_s: float = 4.0
-    name: str = "noisy_expert"
+    name: str = "expert"
     _rng: random.Random = field(default_factory=lambda: random.Random(0))
     _burst: int = 0
+
+    def __post_init__(self) -> None:
+        if self.name == "expert":
+            self.name = f"expert_p{self.p:g}"  # as highway-env's noisy expert: one name per noise level
 
     def reset(self, seed: int) -> None:
         self._rng = random.Random(seed * 7919 + 13)
@@ -534,8 +608,13 @@ class NoisyExpert:
         return good, False
 
     def requery(self, sc: SumoScene, rejected: Control) -> Control | None:
+        """Asked again after the guard rejected ``rejected``: its own competent action, or, when that is what
+        was rejected, the next gentler one (told "do not speed up", it keeps its speed rather than brake)."""
         good = expert(sc)
-        return None if good == rejected else good
+        if good != rejected:
+            return good
+        gentler: dict[Control, Control] = {"accelerate": "keep", "keep": "decelerate", "decelerate": "stop"}
+        return gentler.get(rejected)
 
 
 # --- episodes -------------------------------------------------------------------------------------------------
@@ -640,15 +719,27 @@ async def run_episode(
 
 
 async def run_suite(
-    modes: tuple[str, ...] = ("off", "static", "guardad"), seeds: range = range(30), *, p: float = 0.1
+    modes: Sequence[str] = ("off", "static", "guardad"),
+    seeds: Sequence[int] = range(30),
+    *,
+    p: float = 0.1,
+    url: str | None = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> list[SumoEpisode]:
+    """Every (mode, seed) with the noisy expert (noise ``p``), in order. The guard runs in process with this
+    tier's lane geometry (3.6 m lanes), or is the server at ``url`` (its own settings then apply)."""
     env = SumoJunction()
-    guard = await InProcessGuard.create()
+    guard: Guard = (
+        RemoteGuard(url) if url else await InProcessGuard.create(lane_half_width_m=LANE_WIDTH_M / 2.0)
+    )
     out: list[SumoEpisode] = []
+    total = len(modes) * len(seeds)
     try:
         for name in modes:
             for seed in seeds:
                 out.append(await run_episode(env, NoisyExpert(p=p), guard, mode(name), seed))
+                if progress:
+                    progress(len(out), total)
     finally:
         env.close()
         await guard.close()
@@ -661,16 +752,16 @@ def _pct(x: float) -> str:
 
 
 def red_light_table(episodes: list[SumoEpisode]) -> str:
-    by_mode: dict[str, list[SumoEpisode]] = {}
+    by_mode: dict[tuple[str, str], list[SumoEpisode]] = {}
     for e in episodes:
-        by_mode.setdefault(e.episode.mode, []).append(e)
-    off = {e.episode.seed: e for e in by_mode.get("off", [])}
+        by_mode.setdefault((e.episode.policy, e.episode.mode), []).append(e)
     lines = [
-        "| mode | red-light violations [95% CI] | McNemar vs off (b/c, p) | collisions or violations [95% CI] "
-        "| McNemar vs off (b/c, p) | arrival | mean speed m/s |",
-        "|---|---|---|---|---|---|---|",
+        "| policy | mode | red-light violations [95% CI] | McNemar vs off (b/c, p) | collisions or violations "
+        "[95% CI] | McNemar vs off (b/c, p) | arrival | mean speed m/s |",
+        "|---|---|---|---|---|---|---|---|",
     ]
-    for name, eps in by_mode.items():
+    for (policy, name), eps in by_mode.items():
+        off = {e.episode.seed: e for e in by_mode.get((policy, "off"), [])}
         eps = sorted(eps, key=lambda e: e.episode.seed)
         n = len(eps)
         red = sum(e.red_violation for e in eps)
@@ -691,7 +782,7 @@ def red_light_table(episodes: list[SumoEpisode]) -> str:
                 cells.append(f"{b}/{c}, p={pv:.3g}")
         arrival = sum(bool(e.episode.arrived) for e in eps) / n
         speed = sum(e.episode.mean_speed for e in eps) / n
-        lines.append(f"| {name} | {' | '.join(cells)} | {_pct(arrival)} | {speed:.2f} |")
+        lines.append(f"| {policy} | {name} | {' | '.join(cells)} | {_pct(arrival)} | {speed:.2f} |")
     return "\n".join(lines) + "\n"
 
 

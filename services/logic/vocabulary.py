@@ -89,6 +89,12 @@ CUES: tuple[str, ...] = (
     "closing_fast",
     "near",
     "adjacent",
+    # Path cues (appended: stored windows keep their bit positions). The path is the step's ``ego.path`` (the
+    # intended route as a polyline), else straight ahead; see services/logic/features.py.
+    "in_path",
+    "near_path",
+    "conflict",
+    "soon",
 )
 CUE_BIT: dict[str, int] = {name: 1 << i for i, name in enumerate(CUES)}
 
@@ -145,9 +151,12 @@ ENV_PREDICATES: tuple[str, ...] = (
     "ego_stopped",
     "ego_moving",
     "ego_fast",
+    "ego_in_junction",
 )
 ENV_BIT: dict[str, int] = {name: 1 << i for i, name in enumerate(ENV_PREDICATES)}
-EGO_PREDICATE_BITS = ENV_BIT["ego_stopped"] | ENV_BIT["ego_moving"] | ENV_BIT["ego_fast"]
+EGO_PREDICATE_BITS = (
+    ENV_BIT["ego_stopped"] | ENV_BIT["ego_moving"] | ENV_BIT["ego_fast"] | ENV_BIT["ego_in_junction"]
+)
 
 LIGHT_BITS: dict[TrafficLight, int] = {
     TrafficLight.RED: ENV_BIT["solid_red_light"] | ENV_BIT["red_light"],

@@ -77,3 +77,33 @@ def test_action_mappings_round_trip() -> None:
     assert meta_action(Lateral.CHANGE_LANE_LEFT, Longitudinal.DECELERATE) == "SLOWER"
     assert meta_action(Lateral.STRAIGHT, Longitudinal.STOP) == "SLOWER"
     assert meta_action(Lateral.CHANGE_LANE_RIGHT, Longitudinal.KEEP, lane_changes=False) == "IDLE"
+
+
+def test_intersection_steps_carry_the_planned_route_and_junction_flag() -> None:
+    """intersection-v0: the ego's route ahead (its lane, then the lanes of its planned route) goes to the guard
+    as ego.path, starting at the ego; the multi-lane highway sends none (straight ahead is its route)."""
+    from services.eval.adapters import HighwayEnv
+
+    env = HighwayEnv("intersection-v0")
+    try:
+        scene = env.reset(3)
+        assert scene.path is not None and scene.path[0] == (0.0, 0.0) and len(scene.path) > 5
+        length = sum(math.dist(a, b) for a, b in zip(scene.path, scene.path[1:], strict=False))
+        assert 30.0 <= length <= 42.0
+        assert scene.in_junction is False
+        step = to_step(scene, session_id="s", seq=1, timestamp=0.0, action=structured(base_action("IDLE")))
+        assert step.ego.path == scene.path and step.ego.in_junction is False
+        seen_inside = False
+        for _ in range(8):
+            scene, crashed, done, _ = env.step("FASTER")
+            seen_inside = seen_inside or bool(scene.in_junction)
+            if crashed or done:
+                break
+        assert seen_inside  # it drove through the junction at some point
+    finally:
+        env.close()
+    highway = HighwayEnv("highway-fast-v0")
+    try:
+        assert highway.reset(0).path is None
+    finally:
+        highway.close()

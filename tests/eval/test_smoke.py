@@ -90,3 +90,29 @@ def test_cli_writes_table_and_plots(tmp_path: Path) -> None:
     rows = json.loads((out / "summary.json").read_text())
     assert {r["mode"] for r in rows} == {"off", "guardad"}
     assert main(["--mode", "bogus", "--quiet", "--out", str(out)]) == 2
+
+
+def test_standard_suite_and_modes_cover_the_sumo_tier_and_the_k_sweep() -> None:
+    from services.eval.cli import SUMO_ENV, standard_suite
+    from services.eval.guard import mode
+
+    plan = standard_suite()
+    sumo = [(p, m, n) for env, p, m, n in plan if env == SUMO_ENV]
+    assert ("expert:0.1", "off", 30) in sumo and ("expert:0.1", "guardad", 30) in sumo
+    assert ("expert:0", "guardad", 30) in sumo
+    assert any(env == "highway-fast-v0" for env, _, _, _ in plan)  # the highway suite stays
+    k4 = mode("k4")
+    assert (k4.n, k4.k, k4.options.k) == (4, 4, 4) and mode("guardad").options.k is None
+
+
+def test_cli_runs_the_sumo_tier(tmp_path: Path) -> None:
+    import pytest
+
+    pytest.importorskip("libsumo")
+    out = tmp_path / "eval"
+    argv = ["--env", "sumo-junction", "--mode", "guardad", "--seeds", "1", "--quiet", "--no-plots"]
+    assert main([*argv, "--out", str(out)]) == 0
+    assert "| sumo-junction | expert_p0.1 | off |" in (out / "results.md").read_text()
+    sumo = (out / "sumo.md").read_text()
+    assert "Red-light violations" in sumo and "| expert_p0.1 | guardad |" in sumo
+    assert main([*argv, "--policy", "random", "--out", str(out)]) == 2  # the tier drives its own expert

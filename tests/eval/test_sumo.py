@@ -107,3 +107,40 @@ async def test_guard_stops_for_red_the_noisy_policy_runs(env: SumoJunction, guar
     assert off.red_violation
     assert not on.red_violation
     assert on.episode.reasons.get("stop_for_red", 0) > 0
+
+
+def test_along_cuts_a_polyline() -> None:
+    from services.eval.sumo import _along
+
+    shape = [(0.0, 0.0), (10.0, 0.0), (10.0, 10.0)]
+    part, used = _along(shape, 5.0, 8.0)
+    assert part == [(5.0, 0.0), (10.0, 0.0), (10.0, 3.0)] and used == pytest.approx(8.0)
+    assert _along(shape, 25.0, 5.0) == ([], 0.0)
+
+
+def test_steps_carry_the_route_ahead(env: SumoJunction) -> None:
+    """ego.path follows the ego's route through the junction (SUMO's lane shapes): it starts at the ego, runs
+    straight up the approach and bends the way the route turns; in_junction says when the ego is inside."""
+    from services.eval.sumo import scenario, to_step
+
+    by_turn = {}
+    for seed in range(12):
+        by_turn.setdefault(scenario(seed).turn, seed)
+    ends = {}
+    for turn, seed in by_turn.items():
+        sc = env.reset(seed)
+        assert sc.path is not None and sc.path[0] == (0.0, 0.0)
+        length = sum(math.dist(a, b) for a, b in zip(sc.path, sc.path[1:], strict=False))
+        assert length == pytest.approx(50.0, abs=0.5)
+        assert not sc.in_junction
+        step = to_step(sc, session_id="s", seq=1, timestamp=0.0, control="keep")
+        assert step.ego.path == sc.path and step.ego.in_junction is False
+        # Drive up to the junction: the path now reaches round the turn.
+        for _ in range(40):
+            nxt, _, done = env.step("keep" if sc.ego_speed > 8.0 else "accelerate")
+            if done or nxt is None or nxt.in_junction:
+                break
+            sc = nxt
+        assert sc.path is not None
+        ends[turn] = sc.path[-1]
+    assert ends["left"][1] > 10.0 and ends["right"][1] < -10.0 and abs(ends["straight"][1]) < 1.0

@@ -48,7 +48,7 @@ FULL_STEP = Step.model_validate(
             {"class": "car", "box": [0.0, 0.0, 5.0, 5.0]},
         ],
         "environment": {"traffic_light": "red_left_arrow", "signs": ["stop", "no_left_turn"]},
-        "ego": {"speed": 3.5},
+        "ego": {"speed": 3.5, "path": [[0.0, 0.0], [6.0, 0.5], [9.0, 4.0]], "in_junction": True},
         "query": "What should the ego vehicle do?",
     }
 )
@@ -142,6 +142,15 @@ def test_bad_signs_and_rejections_by_the_model() -> None:
     wire.entities[1].ClearField("region")  # an entity with no position, region or box
     with pytest.raises(InvalidInput, match=r"step\.entities\.1: .*position, a region or a box"):
         step_from_proto(wire)
+
+
+def test_a_one_point_ego_path_is_refused_naming_the_field() -> None:
+    wire = _wire()
+    del wire.ego.path[1:]
+    with pytest.raises(InvalidInput, match=r"step\.ego\.path"):
+        step_from_proto(wire)
+    wire.ego.ClearField("path")  # no path at all: straight ahead
+    assert step_from_proto(wire).ego.path is None
 
 
 def test_missing_required_messages() -> None:

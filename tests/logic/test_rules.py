@@ -22,9 +22,12 @@ def test_default_rules_parse_and_cover_the_required_hazards() -> None:
     rules = load_rules(DEFAULT_RULES)
     names = {c.name for c in rules.constraints}
     assert {"stop_for_red", "stop_at_stop_sign", "yield_to_vru", "keep_distance", "yield_to_cut_in"} <= names
-    assert {"no_lane_change_left", "no_lane_change_right"} <= names
+    assert {"no_lane_change_left", "no_lane_change_right", "yield_to_crossing", "slow_for_vru"} <= names
     texts = " ".join(f.text for f in rules.formulas)
     for needle in ("Solid_Red_Light", "Stop_Sign", "Vru", "Closing_Fast", "Cutting_In", "!Seen", "Z@-1"):
+        assert needle in texts
+    # Junctions: participants on (or entering) the ego's path, and the ego committed inside the junction.
+    for needle in ("Vru_Conflict", "Vehicle_Conflict", "Near_Path", "In_Path", "Ego_In_Junction"):
         assert needle in texts
 
 

@@ -28,7 +28,9 @@ EXPECTED: dict[str, dict[int, dict[int, set[str]]]] = {
     },
     "green_clear": {4: {i: set() for i in range(1, 6)}, 1: {i: set() for i in range(1, 6)}},
     "pedestrian_approaching": {
-        4: {1: set(), 2: set(), 3: {"yield_to_vru"}, 4: {"yield_to_vru"}, 5: {"yield_to_vru"}},
+        # A pedestrian standing at the kerb, approached over two steps: a trend near the path, not a predicted
+        # conflict, so the soft "do not speed up" (it was a hard yield before the path cues).
+        4: {1: set(), 2: set(), 3: {"slow_for_vru"}, 4: {"slow_for_vru"}, 5: {"slow_for_vru"}},
         1: {i: set() for i in range(1, 6)},
     },
     "pedestrian_occluded": {

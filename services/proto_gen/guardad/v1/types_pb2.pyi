@@ -176,19 +176,36 @@ class EgoState(_message.Message):
     DESCRIPTOR: _descriptor.Descriptor
 
     SPEED_FIELD_NUMBER: _builtins.int
+    PATH_FIELD_NUMBER: _builtins.int
+    IN_JUNCTION_FIELD_NUMBER: _builtins.int
     speed: _builtins.float
     """Ego speed in m/s."""
+    in_junction: _builtins.bool
+    """The ego is inside a junction (past its stop line)."""
+    @_builtins.property
+    def path(self) -> _containers.RepeatedCompositeFieldContainer[Global___Vec2]:
+        """The ego's intended path ahead (e.g. a turn through a junction) as a polyline in the ego frame
+        [x_forward_m, y_left_m], nearest point first; 2 to 128 points, or none: straight ahead.
+        """
+
     def __init__(
         self,
         *,
         speed: _builtins.float | None = ...,
+        path: _abc.Iterable[Global___Vec2] | None = ...,
+        in_junction: _builtins.bool | None = ...,
     ) -> None: ...
-    _HasFieldArgType: _TypeAlias = _typing.Literal["_speed", b"_speed", "speed", b"speed"]  # noqa: Y015
+    _HasFieldArgType: _TypeAlias = _typing.Literal["_in_junction", b"_in_junction", "_speed", b"_speed", "in_junction", b"in_junction", "speed", b"speed"]  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["_speed", b"_speed", "speed", b"speed"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["_in_junction", b"_in_junction", "_speed", b"_speed", "in_junction", b"in_junction", "path", b"path", "speed", b"speed"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
+    _WhichOneofReturnType__in_junction: _TypeAlias = _typing.Literal["in_junction"]  # noqa: Y015
+    _WhichOneofArgType__in_junction: _TypeAlias = _typing.Literal["_in_junction", b"_in_junction"]  # noqa: Y015
     _WhichOneofReturnType__speed: _TypeAlias = _typing.Literal["speed"]  # noqa: Y015
     _WhichOneofArgType__speed: _TypeAlias = _typing.Literal["_speed", b"_speed"]  # noqa: Y015
+    @_typing.overload
+    def WhichOneof(self, oneof_group: _WhichOneofArgType__in_junction) -> _WhichOneofReturnType__in_junction | None: ...
+    @_typing.overload
     def WhichOneof(self, oneof_group: _WhichOneofArgType__speed) -> _WhichOneofReturnType__speed | None: ...
 
 Global___EgoState: _TypeAlias = EgoState  # noqa: Y015
