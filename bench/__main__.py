@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from pathlib import Path
 
@@ -15,7 +16,12 @@ def main() -> int:
     parser.add_argument("parts", nargs="*", default=PARTS, help=f"parts to run (default: {' '.join(PARTS)})")
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results")
     args = parser.parse_args()
+    # Parts pin this process to one core for their timings; each part starts from the original affinity
+    # (the gateway part spreads its server and driver processes over the cores).
+    cores = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
     for part in args.parts:
+        if cores is not None:
+            os.sched_setaffinity(0, cores)
         try:
             module = importlib.import_module(f"bench.{part}")
         except ModuleNotFoundError as exc:
