@@ -58,8 +58,19 @@ ENV_CONFIGS: dict[str, dict[str, Any]] = {
     },
     "highway-v0": {"action": {"type": "DiscreteMetaAction", "target_speeds": [0, 5, 10, 15, 20, 25, 30]}},
     "intersection-v0": {"duration": 20},
-    "merge-v0": {"action": {"type": "DiscreteMetaAction", "target_speeds": [0, 5, 10, 15, 20, 25, 30]}},
+    # merge-v0 has no time limit of its own (it ends past x = 370 m): 20 s bounds an episode.
+    "merge-v0": {
+        "action": {"type": "DiscreteMetaAction", "target_speeds": [0, 5, 10, 15, 20, 25, 30]},
+        "duration": 20,
+    },
     "roundabout-v0": {},
+}
+
+
+# Curved multi-lane roads whose ego follows a planned route: the steps carry the route as ego.path (regions then
+# follow the ring instead of a straight line), and being on the ring counts as being in the junction.
+_RING_ROADS: dict[str, frozenset[str]] = {
+    "roundabout-v0": frozenset({"se", "ex", "ee", "nx", "ne", "wx", "we", "sx"}),
 }
 
 
@@ -255,11 +266,16 @@ class HighwayEnv:
             lateral=lateral,
             available=tuple(a for a in META_ACTIONS if a in available),
         )
-        if lateral:
-            return scene  # multi-lane roads: the route is the lane, straight ahead (no ego.path)
-        return replace(
-            scene, path=self.route_ahead(), in_junction=str(vehicle.lane_index[0]).startswith("ir")
-        )
+        if lateral and self.name not in _RING_ROADS:
+            return scene  # straight multi-lane roads: the route is the lane, straight ahead (no ego.path)
+        return replace(scene, path=self.route_ahead(), in_junction=self._in_junction(vehicle.lane_index))
+
+    def _in_junction(self, lane_index: tuple[Any, ...]) -> bool:
+        """Intersection: the junction's internal lanes ("ir..."); roundabout: a lane of the ring itself."""
+        ring = _RING_ROADS.get(self.name)
+        if ring is not None:
+            return lane_index[0] in ring and lane_index[1] in ring
+        return str(lane_index[0]).startswith("ir")
 
     def route_ahead(
         self, length: float = PATH_M, step: float = 2.0
@@ -290,6 +306,9 @@ class HighwayEnv:
             if not following:
                 break
             index = following[0]
+            if index[2] is None:  # "any lane" in highway-env's routes: keep the lane the ego is in
+                count = len(network.graph[index[0]][index[1]])
+                index = (index[0], index[1], min(int(vehicle.lane_index[2] or 0), count - 1))
             lane, s = network.get_lane(index), 0.0
         return tuple(points) if len(points) >= 2 else None
 

@@ -107,3 +107,26 @@ def test_intersection_steps_carry_the_planned_route_and_junction_flag() -> None:
         assert highway.reset(0).path is None
     finally:
         highway.close()
+
+
+def test_roundabout_steps_carry_the_route_around_the_ring() -> None:
+    """roundabout-v0 (a curved two-lane road): the planned route, whose ring lanes highway-env leaves open
+    ("any lane"), goes to the guard as a curving ego.path, and being on the ring counts as in the junction."""
+    from services.eval.adapters import HighwayEnv
+
+    env = HighwayEnv("roundabout-v0")
+    try:
+        scene = env.reset(1)
+        assert scene.path is not None and scene.path[0] == (0.0, 0.0) and len(scene.path) > 5
+        assert max(abs(y) for _, y in scene.path) > 3.0  # it bends with the ring, unlike a straight lane
+        assert scene.in_junction is False  # still on the entry lane
+        on_ring = False
+        for _ in range(10):
+            scene, crashed, done, _ = env.step("IDLE")
+            on_ring = on_ring or bool(scene.in_junction)
+            if crashed or done:
+                break
+        assert on_ring
+    finally:
+        env.close()
+
