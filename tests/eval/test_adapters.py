@@ -129,4 +129,3 @@ def test_roundabout_steps_carry_the_route_around_the_ring() -> None:
         assert on_ring
     finally:
         env.close()
-
