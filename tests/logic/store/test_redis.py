@@ -129,7 +129,7 @@ async def test_script_is_reloaded_after_script_flush(private_redis: RedisServer)
 async def test_killed_redis_raises_not_ready_quickly_then_recovers(private_redis: RedisServer) -> None:
     key = SessionKey("t", "s")
     async with RedisWindowStore.from_url(private_redis.url, timeout_s=FAULT_TIMEOUT_S) as store:
-        # Concurrent reads first (several commands in flight on the pipelined connection when it dies).
+        # Concurrent reads first: they share the one pipelined connection, which the kill below breaks.
         await asyncio.gather(*(store.read(key) for _ in range(8)))
         await store.append(key, step(1), expected_last_seq=None, max_len=4, ttl_s=TTL_S)
 
