@@ -6,6 +6,7 @@ hard_allowed & soft_allowed when that is non-empty — and revise() returns with
 from __future__ import annotations
 
 import asyncio
+import gc
 import json
 import time
 from typing import Any
@@ -163,6 +164,9 @@ def test_guarantee_with_adversarial_adapters(
             model=AdversarialModel(script, model_scores),
         )
         try:
+            # A full collection of this long test process's heap can pause it for a few hundred ms (seen
+            # once in CI); collect now so the clock measures revise(), not the test process's garbage.
+            gc.collect()
             started = time.monotonic()
             result = await core.revise(request)
             return result, time.monotonic() - started
@@ -216,6 +220,9 @@ def test_guarantee_over_http(
     async def run() -> tuple[RevisionResult, float]:
         core = RevisionCore.from_settings(RevisionSettings(model_url=fake_openai.base_url(",".join(script))))
         try:
+            # A full collection of this long test process's heap can pause it for a few hundred ms (seen
+            # once in CI); collect now so the clock measures revise(), not the test process's garbage.
+            gc.collect()
             started = time.monotonic()
             result = await core.revise(request)
             return result, time.monotonic() - started
