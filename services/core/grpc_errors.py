@@ -35,12 +35,17 @@ def status_code(exc: GuardError) -> grpc.StatusCode:
     return STATUS_CODES.get(exc.grpc_code, grpc.StatusCode.INTERNAL)
 
 
-class ErrorInterceptor(grpc.aio.ServerInterceptor):
-    """Maps exceptions raised by unary-response handlers to gRPC statuses (see the module docstring)."""
+class MethodInterceptor(grpc.aio.ServerInterceptor):
+    """An interceptor whose wrapper depends on the method only: each method's handler is wrapped once, on
+    its first call, instead of on every call. Only methods the server has are kept (a client cannot grow the
+    table with made-up names)."""
 
     def __init__(self) -> None:
-        # Guarded handlers by method (they depend on the method only); only methods the server has are kept.
         self._wrapped: dict[str, Handler] = {}
+
+    def wrap(self, handler: Handler, method: str) -> Handler:
+        """The handler to serve ``method`` (its full name) with."""
+        raise NotImplementedError
 
     async def intercept_service(
         self,
@@ -54,9 +59,15 @@ class ErrorInterceptor(grpc.aio.ServerInterceptor):
         handler = await continuation(handler_call_details)
         if handler is None:
             return handler
-        wrapped = _guard(handler, method)
-        self._wrapped[method] = wrapped
+        wrapped = self._wrapped[method] = self.wrap(handler, method)
         return wrapped
+
+
+class ErrorInterceptor(MethodInterceptor):
+    """Maps exceptions raised by unary-response handlers to gRPC statuses (see the module docstring)."""
+
+    def wrap(self, handler: Handler, method: str) -> Handler:
+        return _guard(handler, method)
 
 
 def _guard(handler: Handler, method: str) -> Handler:

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 import grpc.aio
 
 from services.core.errors import GuardError, InvalidInput
-from services.core.grpc_errors import build_grpc_server, status_code
+from services.core.grpc_errors import MethodInterceptor, build_grpc_server, status_code
 from services.core.wire import decision_to_proto, step_from_proto
 from services.gateway.core import GatewayCore
 from services.gateway.metrics import GatewayMetrics
@@ -123,32 +123,15 @@ def create_grpc_server(core: GatewayCore, address: str) -> tuple[grpc.aio.Server
     )
 
 
-class RequestMetricsInterceptor(grpc.aio.ServerInterceptor):
+class RequestMetricsInterceptor(MethodInterceptor):
     """Latency of every unary gRPC call by method and final status (the twin of the REST middleware).
     Streams count each step inside the servicer, since a stream's lifetime is not a request's latency."""
 
     def __init__(self, metrics: GatewayMetrics) -> None:
+        super().__init__()
         self.metrics = metrics
-        # Wrapped handlers by method: they depend on the method only, and wrapping on every call was a
-        # measured cost. Only methods the server has are kept (a client cannot grow this with made-up names).
-        self._wrapped: dict[str, Handler] = {}
 
-    async def intercept_service(
-        self,
-        continuation: Callable[[grpc.HandlerCallDetails], Awaitable[Handler | None]],
-        handler_call_details: grpc.HandlerCallDetails,
-    ) -> Handler | None:
-        wrapped = self._wrapped.get(handler_call_details.method)
-        if wrapped is not None:
-            return wrapped
-        handler = await continuation(handler_call_details)
-        if handler is None:
-            return handler
-        wrapped = self._wrap(handler, handler_call_details.method)
-        self._wrapped[handler_call_details.method] = wrapped
-        return wrapped
-
-    def _wrap(self, handler: Handler, full_method: str) -> Handler:
+    def wrap(self, handler: Handler, full_method: str) -> Handler:
         if handler.unary_unary is None:
             return handler
         method = full_method.rsplit("/", 1)[-1]

@@ -20,7 +20,6 @@ updates the tenant's index (another slot in a Cluster).
 from __future__ import annotations
 
 import asyncio
-import hashlib
 import json
 import logging
 import struct
@@ -33,7 +32,6 @@ from dataclasses import dataclass, field
 from typing import Any, NoReturn
 
 from pydantic import BaseModel, ConfigDict, Field
-from redis import exceptions as rx
 from redis.asyncio import BlockingConnectionPool, Redis
 from redis.asyncio.client import PubSub
 from redis.asyncio.retry import Retry
@@ -42,7 +40,8 @@ from redis.backoff import NoBackoff
 from services.core.domain import Decision, Entity, Step
 from services.core.errors import InvalidInput, NotReady
 from services.logic.store.base import SessionKey
-from services.logic.store.resp import PipelinedRedis, RespError, RespUnavailable
+from services.logic.store.redis import REDIS_UNAVAILABLE
+from services.logic.store.resp import LuaScript, PipelinedRedis, ScriptCall
 from services.perception.scene import ObservedLight
 
 log = logging.getLogger("guardad.inspector")
@@ -326,16 +325,7 @@ def _count(summary: dict[str, Any], entry: HistoryEntry) -> None:
 
 
 # --- redis -----------------------------------------------------------------------------------------------
-_UNAVAILABLE: tuple[type[BaseException], ...] = (
-    rx.ConnectionError,
-    rx.TimeoutError,
-    rx.ClusterError,
-    rx.ReadOnlyError,
-    rx.OutOfMemoryError,
-    rx.TryAgainError,
-    OSError,
-    RespUnavailable,
-)
+_UNAVAILABLE = REDIS_UNAVAILABLE  # the same outage errors as the window store's
 
 # KEYS: decisions, frames, summary. ARGV: entry JSON, max_decisions, ttl ms, seq, packed frame ('' = none),
 # max_frames, violation, revised, fallback, degraded, at, channel.
@@ -385,16 +375,7 @@ return evicted
 """
 
 
-@dataclass(frozen=True, slots=True)
-class _Script:
-    source: str
-
-    @property
-    def sha(self) -> str:
-        return hashlib.sha1(self.source.encode()).hexdigest()  # noqa: S324 - Redis names scripts by SHA-1
-
-
-_RECORD, _INDEX = _Script(_RECORD_LUA), _Script(_INDEX_LUA)
+_RECORD, _INDEX = LuaScript(_RECORD_LUA), LuaScript(_INDEX_LUA)
 
 # A packed frame: len(overlay JSON):u32 | overlay JSON | image (possibly empty)
 _OVERLAY_LEN = struct.Struct(">I")
@@ -465,7 +446,7 @@ class RedisDecisionHistory(DecisionHistory):
             return []
         limits = self.limits
         ttl_ms = max(1, round(limits.ttl_s * 1000))
-        commands: list[tuple[_Script, list[str], list[Any]]] = []
+        commands: list[ScriptCall] = []
         touched: dict[str, dict[str, None]] = {}  # tenant -> sessions written, in order
         for r in records:
             entry, d = r.entry, r.entry.decision
@@ -514,27 +495,15 @@ class RedisDecisionHistory(DecisionHistory):
                     break
         return outcomes
 
-    async def _run_scripts(self, commands: list[tuple[_Script, list[str], list[Any]]]) -> list[Any]:
-        """EVALSHA each command in one round trip; an error reply comes back in its command's place."""
-        if self._fast is None:
-            pipe = self._client.pipeline(transaction=False)
-            for script, keys, args in commands:
-                # With a pipeline as the client this only queues EVALSHA (scripts are loaded on execute).
-                await self._registered[script.source](keys=keys, args=args, client=pipe)
-            replies: list[Any] = await pipe.execute(raise_on_error=False)
-            return replies
-
-        def evalsha(c: tuple[_Script, list[str], list[Any]]) -> tuple[Any, ...]:
-            return ("EVALSHA", c[0].sha, len(c[1]), *c[1], *c[2])
-
-        replies = await self._fast.execute_many([evalsha(c) for c in commands])
-        missing = [i for i, r in enumerate(replies) if isinstance(r, RespError) and r.code == "NOSCRIPT"]
-        if missing:  # the server lost its scripts (restart, failover): those commands did not run
-            for script in (_RECORD, _INDEX):
-                await self._fast.execute("SCRIPT", "LOAD", script.source)
-            again = await self._fast.execute_many([evalsha(commands[i]) for i in missing])
-            for i, reply in zip(missing, again, strict=True):
-                replies[i] = reply
+    async def _run_scripts(self, commands: list[ScriptCall]) -> list[Any]:
+        """Each script call in one round trip; an error reply comes back in its call's place."""
+        if self._fast is not None:
+            return await self._fast.run_scripts(commands)
+        pipe = self._client.pipeline(transaction=False)
+        for script, keys, args in commands:
+            # With a pipeline as the client this only queues EVALSHA (scripts are loaded on execute).
+            await self._registered[script.source](keys=[str(k) for k in keys], args=args, client=pipe)
+        replies: list[Any] = await pipe.execute(raise_on_error=False)
         return replies
 
     async def decisions(self, tenant: str, session: str, limit: int) -> list[HistoryEntry]:

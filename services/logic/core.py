@@ -91,10 +91,12 @@ class WindowEntry:
 
 @dataclass(frozen=True, slots=True)
 class _Window:
-    """A session's window as this process last wrote it: the stored steps and their decoded records."""
+    """A session's window as this process last wrote it: the decoded records, and its last step's seq and
+    digest (the append's expectation; the stored bytes themselves are only needed for replays, which read)."""
 
-    stored: tuple[StoredStep, ...]
     history: tuple[StepRecord, ...]
+    last_seq: int
+    last_digest: str
 
 
 class WindowCache:
@@ -188,11 +190,12 @@ class LogicCore:
         step_json = step.model_dump_json()
         digest = _digest(step_json)
         cached = self.windows.get(key)
-        if cached is not None and cached.stored and step.seq <= cached.stored[-1].seq:
+        if cached is not None and step.seq <= cached.last_seq:
             cached = None  # a retry or an older seq: only the store can say which
         for _ in range(_MAX_RACES):
+            last: tuple[int, str] | None  # the window's last step (seq, digest), the append's expectation
             if cached is not None:
-                stored, history = cached.stored, cached.history
+                history, last = cached.history, (cached.last_seq, cached.last_digest)
                 self.metrics.window_cache.labels("hit").inc()
             else:
                 try:
@@ -209,6 +212,7 @@ class LogicCore:
                         f"session {step.session_id!r}: seq {step.seq} is older than the last step's seq {stored[-1].seq}"
                     )
                 history = tuple(StepRecord.from_bytes(entry.record) for entry in stored)
+                last = (stored[-1].seq, stored[-1].digest) if stored else None
                 self.metrics.window_cache.labels("miss").inc()
             cached = None  # a second pass (RACED) reads the store
             assessment, decision = self._decide(step, list(history), order)
@@ -227,8 +231,8 @@ class LogicCore:
                 result = await self.store.append(
                     key,
                     candidate,
-                    expected_last_seq=stored[-1].seq if stored else None,
-                    expected_last_digest=stored[-1].digest if stored else None,
+                    expected_last_seq=last[0] if last else None,
+                    expected_last_digest=last[1] if last else None,
                     max_len=self.settings.window_length,
                     ttl_s=self.settings.session_ttl_s,
                 )
@@ -236,9 +240,9 @@ class LogicCore:
                 self.windows.drop(key)
                 return self._degraded(step, order)
             if result.status is AppendStatus.APPENDED:
-                # The store held exactly ``stored`` before this append (it checked), so this is its window now.
+                # The store's window ended with ``last`` before this append (it checked): this is its window now.
                 keep = self.settings.window_length
-                self.windows.put(key, _Window((*stored, candidate)[-keep:], (*history, record)[-keep:]))
+                self.windows.put(key, _Window((*history, record)[-keep:], step.seq, digest))
                 self.metrics.decisions.labels("violation" if decision.violation else "ok").inc()
                 return LogicResult(decision, verdict, replayed=False, degraded=False)
             self.windows.drop(key)

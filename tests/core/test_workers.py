@@ -47,8 +47,10 @@ async def test_shared_port_sockets_get_tcp_nodelay() -> None:
     response (header and body written separately) waits out the client's delayed ACK."""
     import socket
 
-    (sock,) = rest_sockets(ServerSettings(workers=2, port=free_port(), grpc_port=free_port())) or [None]
-    assert sock is not None and sock.getsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT) == 1
+    sockets = rest_sockets(ServerSettings(workers=2, port=free_port(), grpc_port=free_port()))
+    assert sockets is not None
+    (sock,) = sockets
+    assert sock.getsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT) == 1
     accepted: asyncio.Future[int] = asyncio.get_running_loop().create_future()
 
     class Probe(asyncio.Protocol):

@@ -105,6 +105,19 @@ class AdversarialModel:
         return None
 
 
+async def _timed_revise(core: RevisionCore, request: RevisionRequest) -> tuple[RevisionResult, float]:
+    """``core.revise(request)`` and how long it took; the core is closed afterwards."""
+    try:
+        # A full collection of this long test process's heap can pause it for a few hundred ms (seen once in
+        # CI); collect now so the clock measures revise(), not the test process's garbage.
+        gc.collect()
+        started = time.monotonic()
+        result = await core.revise(request)
+        return result, time.monotonic() - started
+    finally:
+        await core.close()
+
+
 def _check(request: RevisionRequest, result: RevisionResult, elapsed: float, deadline_ms: float) -> None:
     hard, soft = request.hard_allowed, request.soft_allowed
     required = hard & soft if hard & soft else hard
@@ -158,22 +171,11 @@ def test_guarantee_with_adversarial_adapters(
         action_scores=action_scores,
     )
 
-    async def run() -> tuple[RevisionResult, float]:
-        core = RevisionCore(
-            RevisionSettings(max_requeries=requeries, answer_format=answer_format),
-            model=AdversarialModel(script, model_scores),
-        )
-        try:
-            # A full collection of this long test process's heap can pause it for a few hundred ms (seen
-            # once in CI); collect now so the clock measures revise(), not the test process's garbage.
-            gc.collect()
-            started = time.monotonic()
-            result = await core.revise(request)
-            return result, time.monotonic() - started
-        finally:
-            await core.close()
-
-    result, elapsed = asyncio.run(run())
+    core = RevisionCore(
+        RevisionSettings(max_requeries=requeries, answer_format=answer_format),
+        model=AdversarialModel(script, model_scores),
+    )
+    result, elapsed = asyncio.run(_timed_revise(core, request))
     _check(request, result, elapsed, deadline_ms)
 
 
@@ -217,17 +219,6 @@ def test_guarantee_over_http(
         deadline_ms=deadline_ms,
     )
 
-    async def run() -> tuple[RevisionResult, float]:
-        core = RevisionCore.from_settings(RevisionSettings(model_url=fake_openai.base_url(",".join(script))))
-        try:
-            # A full collection of this long test process's heap can pause it for a few hundred ms (seen
-            # once in CI); collect now so the clock measures revise(), not the test process's garbage.
-            gc.collect()
-            started = time.monotonic()
-            result = await core.revise(request)
-            return result, time.monotonic() - started
-        finally:
-            await core.close()
-
-    result, elapsed = asyncio.run(run())
+    core = RevisionCore.from_settings(RevisionSettings(model_url=fake_openai.base_url(",".join(script))))
+    result, elapsed = asyncio.run(_timed_revise(core, request))
     _check(request, result, elapsed, deadline_ms)

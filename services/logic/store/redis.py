@@ -12,9 +12,7 @@ drops the oldest only), so a single key per session is enough.
 
 from __future__ import annotations
 
-import hashlib
 import struct
-from dataclasses import dataclass
 from typing import Any, NoReturn
 
 from redis import exceptions as rx
@@ -32,11 +30,11 @@ from services.logic.store.base import (
     WindowStore,
     check_append_args,
 )
-from services.logic.store.resp import PipelinedRedis, RespError, RespUnavailable
+from services.logic.store.resp import LuaScript, PipelinedRedis, RespError, RespUnavailable
 
 # Errors that mean "Redis cannot serve now" (the caller degrades). Anything else (a WRONGTYPE key, a script
 # error) is a bug and propagates as is.
-_UNAVAILABLE: tuple[type[BaseException], ...] = (
+REDIS_UNAVAILABLE: tuple[type[BaseException], ...] = (
     rx.ConnectionError,  # refused, reset, pool exhausted, LOADING, max clients
     rx.TimeoutError,
     rx.ClusterError,
@@ -99,6 +97,7 @@ end
 redis.call('PEXPIRE', key, ARGV[6])
 return {'APPENDED', false, seq}
 """
+_APPEND = LuaScript(_APPEND_LUA)
 
 
 # KEYS[1]: the window. ARGV: the stored member to replace, its seq, the new member. 1 if swapped, else 0.
@@ -110,6 +109,7 @@ redis.call('ZREM', KEYS[1], ARGV[1])
 redis.call('ZADD', KEYS[1], ARGV[2], ARGV[3])
 return 1
 """
+_REPLACE = LuaScript(_REPLACE_LUA)
 
 
 class RedisWindowStore(WindowStore):
@@ -132,9 +132,7 @@ class RedisWindowStore(WindowStore):
         self._prefix = prefix
         self._owns_client = owns_client
         # EVALSHA, with SCRIPT LOAD and a second try when the server answers NOSCRIPT (restart, failover).
-        self._scripts = {
-            name: _Script(source) for name, source in (("append", _APPEND_LUA), ("replace", _REPLACE_LUA))
-        }
+        self._scripts = {"append": _APPEND, "replace": _REPLACE}
         if not isinstance(client, PipelinedRedis):
             self._registered = {name: client.register_script(s.source) for name, s in self._scripts.items()}
 
@@ -177,7 +175,7 @@ class RedisWindowStore(WindowStore):
                 members: list[bytes] = await self._client.execute("ZRANGE", self.redis_key(key), 0, -1)
             else:
                 members = await self._client.zrange(self.redis_key(key), 0, -1)  # type: ignore[assignment]
-        except _UNAVAILABLE as exc:
+        except REDIS_UNAVAILABLE as exc:
             _unavailable("read", exc)
         except RespError as exc:
             _reply_error("read", exc)
@@ -227,7 +225,7 @@ class RedisWindowStore(WindowStore):
                 deleted = await self._client.execute("DEL", self.redis_key(key))
             else:
                 deleted = await self._client.delete(self.redis_key(key))
-        except _UNAVAILABLE as exc:
+        except REDIS_UNAVAILABLE as exc:
             _unavailable("reset", exc)
         except RespError as exc:
             _reply_error("reset", exc)
@@ -253,28 +251,11 @@ class RedisWindowStore(WindowStore):
         try:
             if not isinstance(self._client, PipelinedRedis):
                 return await self._registered[script](keys=[key], args=args)
-            s = self._scripts[script]
-            try:
-                return await self._client.execute("EVALSHA", s.sha, 1, key, *args)
-            except RespError as exc:
-                if exc.code != "NOSCRIPT":
-                    raise
-            # The server lost its script cache (restart, failover): nothing ran; load it and run once more.
-            await self._client.execute("SCRIPT", "LOAD", s.source)
-            return await self._client.execute("EVALSHA", s.sha, 1, key, *args)
-        except _UNAVAILABLE as exc:
+            return await self._client.run_script(self._scripts[script], [key], args)
+        except REDIS_UNAVAILABLE as exc:
             _unavailable(script, exc)
         except RespError as exc:
             _reply_error(script, exc)
-
-
-@dataclass(frozen=True, slots=True)
-class _Script:
-    source: str
-
-    @property
-    def sha(self) -> str:
-        return hashlib.sha1(self.source.encode()).hexdigest()  # noqa: S324 - Redis names scripts by SHA-1
 
 
 def _unavailable(op: str, exc: BaseException) -> NoReturn:

@@ -16,8 +16,10 @@ sockets, Sentinel and Cluster go through redis-py (see :class:`~services.logic.s
 from __future__ import annotations
 
 import asyncio
+import hashlib
 from collections import deque
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 from typing import Any
 from urllib.parse import unquote, urlparse
 
@@ -26,9 +28,29 @@ import hiredis
 Arg = bytes | str | int | float
 
 
+def _evalsha(call: ScriptCall) -> tuple[Arg, ...]:
+    script, keys, args = call
+    return ("EVALSHA", script.sha, len(keys), *keys, *args)
+
+
 def _pack(args: tuple[Arg, ...]) -> bytes:
     packed: bytes = hiredis.pack_command(args)  # type: ignore[arg-type]  # the stub types a one-element tuple
     return packed
+
+
+@dataclass(frozen=True, slots=True)
+class LuaScript:
+    """A Lua script, run by its SHA-1 (EVALSHA) and loaded when the server does not know it."""
+
+    source: str
+    sha: str = field(init=False)
+
+    def __post_init__(self) -> None:
+        digest = hashlib.sha1(self.source.encode()).hexdigest()  # noqa: S324 - Redis names scripts by SHA-1
+        object.__setattr__(self, "sha", digest)
+
+
+ScriptCall = tuple[LuaScript, Sequence[Arg], Sequence[Arg]]  # script, keys, args
 
 
 class RespUnavailable(Exception):
@@ -158,8 +180,36 @@ class PipelinedRedis:
     async def execute(self, *args: Arg) -> Any:
         """Send one command and wait for its reply (at most ``timeout_s``). Error replies raise
         :class:`RespError`; an unreachable or silent server raises :class:`RespUnavailable`."""
-        conn = self._conn if self._conn is not None and self._conn.lost is None else await self._connect()
-        return await self._send(conn, args)
+        return await self._send(await self._connection(), args)
+
+    async def run_script(self, script: LuaScript, keys: Sequence[Arg], args: Sequence[Arg]) -> Any:
+        """EVALSHA ``script``; when the server lost its scripts (restart, failover: nothing ran), load it and
+        run it once more."""
+        try:
+            return await self.execute("EVALSHA", script.sha, len(keys), *keys, *args)
+        except RespError as exc:
+            if exc.code != "NOSCRIPT":
+                raise
+        await self.execute("SCRIPT", "LOAD", script.source)
+        return await self.execute("EVALSHA", script.sha, len(keys), *keys, *args)
+
+    async def run_scripts(self, calls: Sequence[ScriptCall]) -> list[Any]:
+        """Several script calls in one round trip, in order; an error reply comes back in its call's place.
+        Calls answered NOSCRIPT did not run: their scripts are loaded and they are sent once more."""
+        replies = await self.execute_many([_evalsha(c) for c in calls])
+        missing = [i for i, r in enumerate(replies) if isinstance(r, RespError) and r.code == "NOSCRIPT"]
+        if missing:
+            for script in {calls[i][0] for i in missing}:
+                await self.execute("SCRIPT", "LOAD", script.source)
+            again = await self.execute_many([_evalsha(calls[i]) for i in missing])
+            for i, reply in zip(missing, again, strict=True):
+                replies[i] = reply
+        return replies
+
+    async def _connection(self) -> _Connection:
+        if self._conn is not None and self._conn.lost is None:
+            return self._conn
+        return await self._connect()
 
     async def _send(self, conn: _Connection, args: tuple[Arg, ...]) -> Any:
         if conn.lost is not None:
@@ -177,7 +227,7 @@ class PipelinedRedis:
         :class:`RespUnavailable` as :meth:`execute` does."""
         if not commands:
             return []
-        conn = self._conn if self._conn is not None and self._conn.lost is None else await self._connect()
+        conn = await self._connection()
         if conn.lost is not None:
             raise RespUnavailable(str(conn.lost))
         futures = conn.send(b"".join(_pack(c) for c in commands), len(commands))
