@@ -1,4 +1,5 @@
-"""A minimal pipelined Redis client for the window store's hot path (one read or one append per step).
+"""A minimal pipelined Redis client for the hot paths: the window store (one read or append per step) and the
+inspector's batched history writes.
 
 One TCP connection per process; every command is written at once and replies are matched to callers in
 order (Redis answers a connection's commands in the order it receives them), so concurrent steps share the
@@ -28,11 +29,6 @@ import hiredis
 Arg = bytes | str | int | float
 
 
-def _evalsha(call: ScriptCall) -> tuple[Arg, ...]:
-    script, keys, args = call
-    return ("EVALSHA", script.sha, len(keys), *keys, *args)
-
-
 def _pack(args: tuple[Arg, ...]) -> bytes:
     packed: bytes = hiredis.pack_command(args)  # type: ignore[arg-type]  # the stub types a one-element tuple
     return packed
@@ -51,6 +47,11 @@ class LuaScript:
 
 
 ScriptCall = tuple[LuaScript, Sequence[Arg], Sequence[Arg]]  # script, keys, args
+
+
+def _evalsha(call: ScriptCall) -> tuple[Arg, ...]:
+    script, keys, args = call
+    return ("EVALSHA", script.sha, len(keys), *keys, *args)
 
 
 class RespUnavailable(Exception):
