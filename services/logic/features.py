@@ -38,6 +38,10 @@ _UNSAFE_ACTION = (
     _CUE["unsafe_stop"],
 )
 _UNSAFE_LANE_CHANGE = {1: _CUE["unsafe_lane_change_left"], -1: _CUE["unsafe_lane_change_right"]}
+_ESCAPE = {1: _CUE["escape_left"], -1: _CUE["escape_right"]}
+# A lane beside the ego's is known to be there when a vehicle is seen in it within this range along the path.
+LANE_EVIDENCE_RANGE_M = 100.0
+_VEHICLE_INDICES = frozenset(vocab.CLASSES.index(c) for c in VEHICLE_CLASSES)
 _ACTION_NAMES = ("accelerate", "keep", "decelerate", "stop")
 _VRU = frozenset({vocab.CLASSES.index(EntityClass.PEDESTRIAN), vocab.CLASSES.index(EntityClass.CYCLIST)})
 
@@ -100,6 +104,7 @@ class CueThresholds:
     ttc: float
     ego_stopped: float
     ego_fast: float
+    lane_following_tan: float  # tangent of lane_following_max_angle_deg
 
     @staticmethod
     def from_settings(s: LogicSettings) -> CueThresholds:
@@ -114,6 +119,7 @@ class CueThresholds:
             s.ttc_threshold_s,
             s.ego_stopped_mps,
             s.ego_fast_mps,
+            math.tan(math.radians(s.lane_following_max_angle_deg)),
         )
 
 
@@ -164,6 +170,7 @@ class Physics:
             stop=s.action_stop_mps2,
             lane_change_mps=s.action_lane_change_mps,
             accelerate_hold_s=s.action_accelerate_hold_s,
+            lane_following_tan=math.tan(math.radians(s.lane_following_max_angle_deg)),
         )
         nearest = s.rss_position_reference == "nearest_point"
         ego = rss.Body(0.0 if nearest else s.ego_length_m / 2.0, s.ego_width_m / 2.0)
@@ -260,8 +267,10 @@ def observe(
                 cues |= _CUTTING_IN
             # A vehicle moving along the path (merging, cutting in, changing lanes) is judged by the RSS
             # distances with its lateral motion (see with_physics); its course crossing the corridor is a
-            # conflict only when it moves more across the path than along it (crossing traffic).
-            crossing = entity.cls not in VEHICLE_CLASSES or abs(vd) >= abs(tx * gx + ty * gy)
+            # conflict only when it moves at more than the lane-following angle to the path (crossing traffic).
+            crossing = entity.cls not in VEHICLE_CLASSES or abs(vd) > t.lane_following_tan * abs(
+                tx * gx + ty * gy
+            )
             if x > 0.0 and crossing and _conflict(x, y, gx, gy, ego.speed or 0.0, path, t.lane_half_width):
                 cues |= _CONFLICT
         elif x > 0.0 and ego.speed is not None and (cues & _IN_PATH):
@@ -362,6 +371,7 @@ def with_physics(
     verdicts: dict[
         str, tuple[rss.LongitudinalVerdict | None, tuple[float, float] | None, tuple[float, float] | None]
     ] = {}
+    lanes = _lanes_seen(observed, motions, lane_width)
     for i, m in enumerate(motions):
         if m is None:
             continue
@@ -376,6 +386,7 @@ def with_physics(
         )
         bits = 0
         lead = rss.longitudinal_check(kin, m, body, ego_body, p, margins) if m.s > 0.0 else None
+        own = lead
         if not committed and o.cues & _CONFLICT and (o.cls in _VRU or not o.cues & _IN_PATH):
             # On its predicted course it will be in the ego's corridor: judged there, with its speed along it.
             on_path = rss.Relative(m.s, 0.0, max(m.vs, 0.0), 0.0)
@@ -391,6 +402,11 @@ def with_physics(
             for k in range(4):
                 if lead.unsafe[k]:
                     bits |= _UNSAFE_ACTION[k]
+            if own is not None and own.unsafe[1] and lead is own:
+                # Keeping straight on is unsafe for this entity on its own motion: is a lane change a way out?
+                for way in lanes:
+                    if rss.lane_change_escape(kin, m, body, ego_body, way, lane_width, p):
+                        bits |= _ESCAPE[way]
             if rss.time_headway(lead.gap_m, ego_speed) < physics.headway_min_s and abs(m.d) < lane_width:
                 bits |= _SHORT_HEADWAY
         side = 1 if m.d > 0.0 else -1
@@ -407,6 +423,21 @@ def with_physics(
             out[i] = Observed(o.track, o.region, o.cls, o.cues | bits, o.x, o.y, o.ttc, o.box)
             verdicts[o.track] = (lead, hit if side > 0 else None, hit if side < 0 else None)
     return out, PhysicsExplainer(kin.horizon_s, p.response_time_s, verdicts)
+
+
+def _lanes_seen(
+    observed: list[Observed], motions: list[rss.Relative | None], lane_width: float
+) -> tuple[int, ...]:
+    """The sides (+1 left, -1 right) where a lane beside the ego's is known: a vehicle is seen in it (its centre
+    within the neighbouring lane's band, up to LANE_EVIDENCE_RANGE_M along the path). Without a map this is the
+    evidence there is; a lane change is never credited as a way out towards a side where no lane is seen."""
+    sides: set[int] = set()
+    for o, m in zip(observed, motions, strict=True):
+        if m is None or o.cls not in _VEHICLE_INDICES or abs(m.s) > LANE_EVIDENCE_RANGE_M:
+            continue
+        if 0.5 * lane_width < abs(m.d) <= 1.5 * lane_width:
+            sides.add(1 if m.d > 0.0 else -1)
+    return tuple(sorted(sides, reverse=True))
 
 
 def _merge(a: rss.LongitudinalVerdict, b: rss.LongitudinalVerdict | None) -> rss.LongitudinalVerdict:

@@ -23,7 +23,9 @@ below its own minimum (RSS calls a situation dangerous only when both are). The 
 current velocity, the ego under the action's acceleration (stopping at 0 m/s). Where the gap is already below
 the minimum, an action is unsafe unless it shrinks the shortfall over the horizon (a discrete stand-in for RSS's
 proper response). The lateral distance is RSS's for traffic moving along the ego's path; crossing traffic (moving
-more across the path than along it) counts where its predicted place is. A ``min_gap_m`` (standstill distance, as
+at more than a lane-following angle to the path, ``lane_following_tan``) counts where its predicted place is,
+and the ego must be able to stop short of that place (Definition 1 with a front car that stops at once; Definition
+2 is for cars driving towards each other along a lane). A ``min_gap_m`` (standstill distance, as
 in Intel's ad-rss-lib ``min_longitudinal_safety_distance``) is added to every longitudinal minimum, so a standing
 ego is not allowed to creep into a standing car.
 """
@@ -59,6 +61,9 @@ class RssParameters:
     stop: float
     lane_change_mps: float
     accelerate_hold_s: float  # after 'accelerate', the speed reached must be safe to hold this long
+    # Traffic moving at more than this tangent of an angle to the ego's path is not following a lane beside it:
+    # crossing traffic, judged where it will be (RSS's lateral distance is made for lane-aligned motion).
+    lane_following_tan: float = 1.0
 
 
 def longitudinal_same_direction(v_rear: float, v_front: float, p: RssParameters) -> float:
@@ -221,13 +226,19 @@ def longitudinal_check(
         return None
     times = kin.times
     clearance = body.half_length + ego_body.half_length
+    # Definition 2 is for cars driving towards each other along a lane; traffic crossing the path (moving at
+    # more than the lane-following angle to it) is a place the ego must be able to stop short of, whatever it
+    # does along the path: Definition 1 with a front car that stops at once.
+    parallel = lateral_always or abs(vd) <= p.lane_following_tan * abs(vs)
+    oncoming = vs < 0.0 and parallel
+    front = 0.0 if vs < 0.0 else vs * vs / (2.0 * p.brake_max)
     # Clearly safe for every action (the fastest ego, the largest minimum, the largest margin): done.
     end = len(times) - 1
     closing = kin.dist[0][end] - vs * kin.horizon_s + max(kin.speeds[0][end] - vs, 0.0) * p.accelerate_hold_s
-    if vs >= 0.0:
-        need = max(kin.rear_same[0][end] - vs * vs / (2.0 * p.brake_max), 0.0)
-    else:
+    if oncoming:
         need = kin.rear_opposite[0][end] + _front_opposite(vs, p)
+    else:
+        need = max(kin.rear_same[0][end] - front, 0.0)
     if s0 - clearance - max(closing, 0.0) > need + p.min_gap_m + max(release_margins_m):
         return None
     hold = p.accelerate_hold_s
@@ -242,7 +253,6 @@ def longitudinal_check(
         # for cars moving along lanes: for crossing traffic (moving more across the path than along it) only
         # its predicted place counts, with the lateral margin of still bodies.
         towards = -vd if d0 > 0.0 else vd
-        parallel = abs(vd) < abs(vs)
         lat = lateral(towards, 0.0, p) if towards > 0.0 and parallel else kin.lateral_still
         limit = lat + body.half_width + ego_body.half_width
         d_end = d0 + vd * kin.horizon_s
@@ -251,10 +261,10 @@ def longitudinal_check(
         close_now = abs(d0) < limit
         close = tuple(abs(d0 + vd * t) < limit for t in times)
         hold_close = abs(d0 + vd * (kin.horizon_s + hold)) < limit  # still in the way once the speed is held
-    if vs >= 0.0:
-        front, rears, rear_now, same = vs * vs / (2.0 * p.brake_max), kin.rear_same, kin.rear_same_now, True
-    else:
+    if oncoming:
         front, rears, rear_now, same = _front_opposite(vs, p), kin.rear_opposite, kin.rear_opposite_now, False
+    else:
+        rears, rear_now, same = kin.rear_same, kin.rear_same_now, True
     min_gap = p.min_gap_m
     gap_now = s0 - clearance
     min_now = (max(rear_now - front, 0.0) if same else rear_now + front) + min_gap
@@ -342,6 +352,40 @@ def lane_change_unsafe(
         if gap < minimum:
             return gap, minimum
     return None
+
+
+def lane_change_escape(
+    kin: EgoKinematics,
+    rel: Relative,
+    body: Body,
+    ego_body: Body,
+    side: int,
+    lane_width_m: float,
+    p: RssParameters,
+) -> bool:
+    """Whether changing one lane to ``side`` (+1 left, -1 right) escapes an entity ahead that keeping straight
+    on would come too close to: the ego, keeping its speed, moves sideways (at its lane-change speed, or faster
+    where it is already moving away) until its body clears the entity's by the lateral margin μ, and however
+    hard the entity brakes meanwhile (a_max,brake from now), the gap stays at least the standstill distance
+    until then. RSS judges a situation dangerous only while the lateral distance is unsafe too; this is the
+    lateral way out of it (the target lane itself is judged by :func:`lane_change_unsafe`). Only traffic moving
+    along the path, in the same direction, can be escaped so."""
+    if rel.s <= 0.0 or rel.vs < 0.0 or abs(rel.vd) > p.lane_following_tan * rel.vs:
+        return False
+    separating = max(p.lane_change_mps, -side * rel.vd)  # the entity's relative motion away counts
+    t_clear = (side * rel.d + body.half_width + ego_body.half_width + p.lat_margin_m) / separating
+    if t_clear <= 0.0:
+        return True  # already clear of it sideways
+    if t_clear > lane_width_m / p.lane_change_mps:
+        return False  # not clear of it within one lane's move
+    # The entity braking at a_max,brake (stopping, not reversing) and the ego keeping on: the gap is concave
+    # in time, so its minimum over [0, t_clear] is at an end.
+    t_stop = rel.vs / p.brake_max
+    t = min(t_clear, t_stop)
+    entity = rel.vs * t - 0.5 * p.brake_max * t * t
+    ego, _ = _ego_motion(kin.speed, p.keep, t_clear)
+    gap = rel.s - body.half_length - ego_body.half_length + entity - ego
+    return min(gap, rel.s - body.half_length - ego_body.half_length) >= p.min_gap_m
 
 
 def clearing(kin: EgoKinematics, rel: Relative, body: Body, ego_body: Body) -> bool:

@@ -76,6 +76,14 @@ class LogicSettings(BaseSettings):
     static_threshold_mps: float = Field(default=0.5, gt=0.0)
     """Ground speed (m/s) under which an entity is static (needs the ego speed)."""
 
+    lane_following_max_angle_deg: float = Field(default=45.0, ge=1.0, le=89.0)
+    """A vehicle whose ground velocity is at more than this angle to the ego's path (at 45 degrees: moving more
+    across the path than along it) is crossing traffic: judged at its predicted place on the path, which the
+    ego must be able to stop short of, not by RSS's lateral distance and Definition 2, which are made for
+    traffic moving along lanes. Lower it only where every turning road user is known to the path (at 30
+    degrees a vehicle curving round a ring the guard has no path for is no longer kept at RSS's lateral
+    distance, and the highway-env roundabout without ego.path crashed 4-5 in 10 instead of 0)."""
+
     ttc_threshold_s: float = Field(default=3.0, gt=0.0)
     """Time-to-collision under which the Closing_Fast cue holds."""
 

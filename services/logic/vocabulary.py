@@ -111,6 +111,11 @@ CUES: tuple[str, ...] = (
     # or moved off sideways beyond the lateral margin): a track that then drops out of view has left, not been
     # missed. Set only on entities with a physics verdict.
     "clearing",
+    # A lane change to that side, keeping speed, takes the ego clear of this entity sideways before it could
+    # be reached however hard it brakes, and a lane is known there (traffic is seen in it): the lateral way out
+    # of a gap that keeping straight on would make unsafe (services/logic/rss.py lane_change_escape).
+    "escape_left",
+    "escape_right",
 )
 CUE_BIT: dict[str, int] = {name: 1 << i for i, name in enumerate(CUES)}
 

@@ -85,7 +85,12 @@ def test_pedestrian_crossing_the_turns_exit_is_yielded_to() -> None:
     # On the exit arm's crossing, walking across it (the arm runs along +y; it walks towards -x at 1.2 m/s, the
     # ego doing 5 m/s along x): far to the left in the ego frame, on the path.
     ped = {"id": "ped", "class": "pedestrian", "position": [13.5, 9.0], "velocity": [-6.2, 0.0]}
-    assert "yield_to_vru" in _violated(_step(1, 5.0, [ped], path=path))
+    # 14 m from where it crosses, at 5 m/s the ego can still stop for it after keeping on one more step: it may
+    # not speed up, and gives way when keeping on would leave it unable to stop. At 8 m/s that is now.
+    slow = _violated(_step(1, 5.0, [ped], path=path))
+    assert "rss_no_accelerate" in slow and "yield_to_vru" not in slow
+    fast = {**ped, "velocity": [-9.2, 0.0]}
+    assert "yield_to_vru" in _violated(_step(1, 8.0, [fast], path=path))
 
 
 def test_past_vehicle_hazards_release_once_committed_in_the_junction() -> None:

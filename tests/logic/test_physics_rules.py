@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import pytest
 
-from services.core.domain import Action, Step
+from services.core.domain import Action, Lateral, Longitudinal, Step
 from services.logic import rss
 from services.logic import vocabulary as vocab
 from services.logic.engine import Assessment, SafetyLogic, StepRecord, fallback_action
@@ -269,3 +269,44 @@ def test_motion_below_the_static_threshold_is_standing() -> None:
     # Moving at 1 m/s across, it is crossing traffic.
     moving = {**jitter, "velocity": [-14.0, -1.0]}
     assert "crossing" in _cue_names(LOGIC.assess(_step(0, 0.0, [moving], 14.0, "keep"), []), 0)
+
+
+def _lane_step(entities: list[dict[str, object]], lateral: str) -> Step:
+    return Step.model_validate(
+        {
+            "session_id": "s",
+            "seq": 0,
+            "timestamp": 0.0,
+            "action": {"lateral": lateral, "longitudinal": "keep"},
+            "entities": entities,
+            "ego": {"speed": 30.0},
+        }
+    )
+
+
+def test_a_lane_change_is_a_way_out_of_a_closing_lead_where_a_lane_is_seen() -> None:
+    # Ego 30 m/s, a lead 29 m ahead at 25 m/s: keeping straight on is RSS-unsafe (minimum 57 m), but changing
+    # lane clears it sideways in 1.5 s, before it could be reached however hard it brakes. A car 80 m ahead in
+    # the left lane shows the lane is there (and its gap allows the change).
+    lead = {"id": "lead", "class": "car", "position": [34.0, 0.0], "velocity": [-5.0, 0.0]}
+    far_left = {"id": "far", "class": "car", "position": [85.0, 4.0], "velocity": [0.0, 0.0]}
+    change = LOGIC.assess(_lane_step([lead, far_left], "change_lane_left"), [])
+    assert not change.violation  # the driver's lane change is kept as it is
+    assert {"escape_left"} <= _cue_names(change, 0) and "escape_right" not in _cue_names(change, 0)
+    straight = LOGIC.assess(_lane_step([lead, far_left], "straight"), [])
+    assert {v.constraint for v in straight.violated} == {"rss_brake_or_left"}
+    # The fallback brakes: it never starts a lane change the driver did not ask for.
+    assert fallback_action(straight) == Action(lateral=Lateral.STRAIGHT, longitudinal=Longitudinal.DECELERATE)
+    # No lane seen to the left (no traffic in it): no way out is credited, braking is the answer.
+    alone = LOGIC.assess(_lane_step([lead], "change_lane_left"), [])
+    assert {v.constraint for v in alone.violated} == {"rss_brake"}
+    # A car alongside in the left lane blocks the change: braking again.
+    beside = {"id": "side", "class": "car", "position": [0.0, 4.0], "velocity": [0.0, 0.0]}
+    blocked = LOGIC.assess(_lane_step([lead, beside], "change_lane_left"), [])
+    assert {v.constraint for v in blocked.violated} == {"no_lane_change_left"}  # rss_brake_or_left is met
+    assert fallback_action(blocked).longitudinal == Longitudinal.DECELERATE
+    # Too close to clear it sideways in time (12 m): braking only.
+    close = {**lead, "position": [17.0, 0.0]}
+    near = LOGIC.assess(_lane_step([close, far_left], "change_lane_left"), [])
+    assert "rss_brake" in {v.constraint for v in near.violated}
+    assert not {"escape_left", "escape_right"} & _cue_names(near, 0)

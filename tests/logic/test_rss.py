@@ -149,3 +149,41 @@ def test_a_conflict_point_asks_no_room_to_hold_the_speed() -> None:
     )
     assert standing is not None and standing.unsafe[0]
     assert crossing is not None and not any(crossing.unsafe)
+
+
+def test_crossing_traffic_is_a_place_to_stop_short_of_not_an_oncoming_car() -> None:
+    kin = rss.ego_kinematics(8.0, 1.0, P)
+    # Crossing the corridor (8 m/s across, 1 m/s towards the ego along it): Definition 1 with a front car that
+    # stops at once, 8*0.5 + 0.5*2*0.25 + 9^2/8 + 1 = 15.375 m (Definition 2 would ask 20.0 m).
+    crossing = rss.longitudinal_check(kin, rss.Relative(20.0, 1.0, -1.0, -8.0), CAR, CAR, P)
+    assert crossing is not None and crossing.minimum_now_m == pytest.approx(15.375)
+    # Driving towards the ego along its lane: Definition 2, 17.75 + (10 + 11)/2*0.5 + 11^2/8 + 1 = 39.125 m.
+    oncoming = rss.longitudinal_check(kin, rss.Relative(60.0, 0.0, -10.0, 0.0), CAR, CAR, P)
+    assert oncoming is not None and oncoming.minimum_now_m == pytest.approx(39.125)
+    # At 40 degrees to the path (under the default 45): still traffic along the lane, Definition 2.
+    diagonal = rss.longitudinal_check(kin, rss.Relative(60.0, 0.0, -10.0, 8.4), CAR, CAR, P)
+    assert diagonal is not None and diagonal.minimum_now_m == pytest.approx(39.125)
+
+
+def _escape(gap: float, v_lead: float, *, d: float = 0.0, vd: float = 0.0, side: int = 1) -> bool:
+    kin = rss.ego_kinematics(30.0, 1.0, P)
+    return rss.lane_change_escape(kin, rss.Relative(gap + 5.0, d, v_lead, vd), CAR, CAR, side, 4.0, P)
+
+
+def test_a_lane_change_escapes_a_lead_it_clears_sideways_in_time() -> None:
+    # Ego 30 m/s, lead 25 m/s in its lane. Clear sideways after (1 + 1 + 0.3) / 1.5 = 1.533 s; the lead braking
+    # at 6 m/s^2 meanwhile covers 25*1.533 - 3*1.533^2 = 31.28 m, the ego 46.0 m: the gap ends at g - 14.72 m,
+    # so a way out from g = 15.72 m (the standstill metre left).
+    assert _escape(29.0, 25.0)
+    assert _escape(16.0, 25.0)
+    assert not _escape(15.5, 25.0)
+    # Offset 0.5 m to the left, the lead takes (0.5 + 2.3) / 1.5 = 1.867 s to clear going left, 1.2 s going right.
+    assert not _escape(17.0, 25.0, d=0.5, side=1)
+    assert _escape(17.0, 25.0, d=0.5, side=-1)
+    # Already moving apart at 3 m/s (the ego drifting left): clear after 0.767 s, the lead covering 17.40 m and
+    # the ego 23.0 m, so 8 m is enough where it is not from a standing start.
+    assert _escape(8.0, 25.0, vd=-3.0, side=1)
+    assert not _escape(8.0, 25.0)
+    # Oncoming or crossing traffic is no lane to leave.
+    assert not _escape(60.0, -10.0)
+    assert not _escape(29.0, 5.0, vd=-8.0)

@@ -25,12 +25,15 @@ def test_default_rules_parse_and_cover_the_required_hazards() -> None:
     assert {"no_lane_change_left", "no_lane_change_right", "yield_to_crossing", "slow_for_vru"} <= names
     # Gaps to other participants: the RSS physics constraints, one per longitudinal action found unsafe.
     assert {"rss_no_accelerate", "rss_brake", "rss_stop"} <= names
+    # ... and where a lane change escapes the gap sideways, braking or that lane change.
+    assert {"rss_brake_or_left", "rss_brake_or_right", "rss_brake_or_change"} <= names
     texts = " ".join(f.text for f in rules.formulas)
     for needle in ("Solid_Red_Light", "Stop_Sign", "Vru", "Cutting_In", "!Seen", "Z@-1"):
         assert needle in texts
     for needle in (
         "Object_Unsafe_Accelerate => rss_no_accelerate",
-        "Object_Unsafe_Keep => rss_brake",
+        "Object_Unsafe_Keep ^ !Object_Escape_Left ^ !Object_Escape_Right => rss_brake",
+        "Object_Unsafe_Keep ^ Object_Escape_Left ^ !Object_Escape_Right => rss_brake_or_left",
         "Object_Unsafe_Decelerate => rss_stop",
         "Object_Unsafe_Lane_Change_Left => no_lane_change_left",
         "Object_Unsafe_Lane_Change_Right => no_lane_change_right",
