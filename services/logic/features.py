@@ -561,10 +561,32 @@ def _conflict(
         return not (r1 < lo and hi < r2)
     times = _TIMES[_TIMES <= due]
     s, d = path.frenet_many(np.stack((x + gx * times, y + gy * times), axis=1))
+    if _meets(s, d, times, v, half_width):
+        return True
+    # Along the road the path shows: the entity keeps its motion relative to the path (a car on a ring or a
+    # curve turns with it, which a straight line misses; it may also go straight on: both are checked).
+    s0, d0, tx, ty = path.frenet(x, y)
+    vs, vd = gx * tx + gy * ty, -ty * gx + tx * gy
+    return _meets(s0 + vs * times, d0 + vd * times, times, v, half_width)
+
+
+def _meets(
+    s: npt.NDArray[np.float64],
+    d: npt.NDArray[np.float64],
+    times: npt.NDArray[np.float64],
+    v: float,
+    half_width: float,
+) -> bool:
+    """Whether an entity at path coordinates (s, d) at ``times`` is in the ego's corridor where the ego, going
+    on at ``v`` or speeding up, would be. A sample step can jump over the corridor (a car crossing it at 16 m/s
+    is inside for 0.2 s): a side change of d between two samples counts as inside at both."""
+    inside = np.abs(d) <= half_width
+    jumped = d[:-1] * d[1:] < 0.0
+    inside[:-1] |= jumped
+    inside[1:] |= jumped
     near = s - v * times
     far = near - 0.5 * PATH_ACCEL * times * times
-    hit = (np.abs(d) <= half_width) & (near >= -CONFLICT_BEHIND_M) & (far <= CONFLICT_AHEAD_M)
-    return bool(hit.any())
+    return bool((inside & (near >= -CONFLICT_BEHIND_M) & (far <= CONFLICT_AHEAD_M)).any())
 
 
 def with_cue(observed: Observed, cue: str) -> Observed:

@@ -170,3 +170,27 @@ def test_stored_cue_bits_keep_their_positions() -> None:
         "adjacent",
     )
     assert vocab.ENV_PREDICATES.index("ego_in_junction") == len(vocab.ENV_PREDICATES) - 1
+
+
+def test_a_fast_crossing_between_prediction_samples_is_a_conflict() -> None:
+    # Crossing the corridor at 16 m/s it is inside (|d| <= 1.8) for 0.23 s, between two 0.25 s samples (d = -2.0
+    # at 1.5 s, +2.0 at 1.75 s), 16 m ahead where the ego at 8 m/s then is. The exact straight-line solution sees
+    # the meeting; a straight polyline path must too.
+    car = {"class": "car", "position": [16.0, -26.0], "velocity": [-8.0, 16.0]}
+    assert "conflict" in _observe(car, EgoState(speed=8.0))[1]
+    assert "conflict" in _observe(car, EgoState(speed=8.0, path=((0.0, 0.0), (60.0, 0.0))))[1]
+
+
+def test_traffic_on_a_ring_is_predicted_along_the_road_as_well() -> None:
+    # The highway-env roundabout's first step (seed 1): the ego at 8 m/s at the entry with its route round the
+    # ring; a ring car 33 m ahead-left, heading down and across at 17.7 m/s. On a straight line it passes behind
+    # the ego's entry; on the ring it turns with the road and meets the ego there (it did, one step later).
+    # Its motion relative to the path (kept along the road) predicts the meeting.
+    path = (
+        (0.0, 0.0), (2.0, 0.0), (2.5, 0.0), (4.5, -0.05), (6.5, -0.22), (8.5, -0.48), (10.5, -0.85), (12.5, -1.3),
+        (14.5, -1.84), (16.5, -2.45), (18.5, -3.11), (19.5, -3.45), (27.63, -7.92), (28.71, -9.6), (29.95, -11.17),
+        (31.34, -12.61), (32.87, -13.9), (34.51, -15.03), (36.27, -15.99), (36.87, -16.27), (38.73, -16.99),
+    )  # fmt: skip
+    ring_car = {"class": "car", "position": [30.361, 21.018], "velocity": [-21.981, -10.762]}
+    assert "conflict" not in _observe(ring_car, EgoState(speed=8.0))[1]  # no path: the straight line only
+    assert "conflict" in _observe(ring_car, EgoState(speed=8.0, path=path))[1]
