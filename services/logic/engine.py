@@ -17,12 +17,14 @@ from services.core import action_space
 from services.core.domain import ALL_ACTIONS_MASK, Action, ConstraintState, Step, ViolatedConstraint
 from services.core.errors import InvalidInput, RuleError, TooLarge
 from services.logic import features, rss
+from services.logic import vocabulary as vocab
 from services.logic.actions import ParsedAction, Unparseable, parse_action
 from services.logic.features import Observed
 from services.logic.mln import CompiledMLN, Inference, Window
 from services.logic.rules import RuleSet, parse_rules
 from services.logic.settings import LogicSettings
 
+_STATIC = vocab.CUE_BIT["static"]
 _STATE_MEMO = 4096  # distinct Zhat_t states kept as response objects (see SafetyLogic.constraint_states)
 
 
@@ -336,12 +338,15 @@ class SafetyLogic:
                 velocity = velocities[i] if velocities is not None else None
                 if velocity is None and entity.velocity is None and entity.position is not None:
                     velocity = features.finite_difference_velocity(prev, track, entity.position, dt)
-                observed = features.observe(entity, track, step.ego, self.thresholds, velocity)
-                if self.settings.physics:
-                    motions.append(
-                        features.relative_motion(entity, step.ego, velocity, self.thresholds.static)
-                    )
                 before = prev.get(track)
+                # Hysteresis on standing: a track that stood a step ago stands until it clearly moves (white
+                # noise on a parked car's velocity crosses the static threshold now and then).
+                standing = self.thresholds.static
+                if before is not None and before.cues & _STATIC:
+                    standing = max(standing, self.settings.static_release_mps)
+                observed = features.observe(entity, track, step.ego, self.thresholds, velocity, standing)
+                if self.settings.physics:
+                    motions.append(features.relative_motion(entity, step.ego, velocity, standing))
                 previous_cues.append(before.cues if before is not None else 0)
                 if approaching is not None and approaching[i] and entity.position is None:
                     observed = features.with_cue(observed, "approaching")

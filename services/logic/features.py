@@ -215,8 +215,11 @@ def observe(
     ego: EgoState,
     t: CueThresholds,
     velocity: tuple[float, float] | None = None,
+    static_mps: float | None = None,
 ) -> Observed:
-    """Ground one entity: its region, class and cue bits. ``velocity`` overrides the entity's own if given.
+    """Ground one entity: its region, class and cue bits. ``velocity`` overrides the entity's own if given;
+    ``static_mps`` the ground speed under which it counts as standing (default: the static threshold; the
+    engine raises it for a track that was standing a step ago, see ``static_release_mps``).
 
     Regions and the lateral cues (crossing, cutting in, adjacent) are taken relative to the ego's path (its
     ``ego.path`` when given, else straight ahead); approaching / away / TTC / near are plain ranges. The
@@ -253,7 +256,9 @@ def observe(
                 cues |= _AWAY
             # Lateral motion across the path: the entity's own (ground) velocity, normal to the path there.
             gx, gy = (vx + ego.speed, vy) if ego.speed is not None else (vx, vy)
-            if ego.speed is not None and math.hypot(gx, gy) < t.static:
+            if ego.speed is not None and math.hypot(gx, gy) < (
+                t.static if static_mps is None else static_mps
+            ):
                 # Standing: motion below the static threshold is not motion (a parked car or a waiting
                 # pedestrian whose velocity estimate jitters is not predicted to drive or walk anywhere).
                 cues |= _STATIC

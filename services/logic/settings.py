@@ -76,6 +76,11 @@ class LogicSettings(BaseSettings):
     static_threshold_mps: float = Field(default=0.5, gt=0.0)
     """Ground speed (m/s) under which an entity is static (needs the ego speed)."""
 
+    static_release_mps: float = Field(default=0.8, gt=0.0)
+    """Hysteresis of the Static cue: a track that was static at the previous step stays static until its ground
+    speed exceeds this (0.3 m/s of noise per axis on a parked car's velocity crosses 0.5 m/s one step in four
+    and 0.8 m/s one in thirty-five; a pedestrian setting off at walking pace crosses it at once)."""
+
     lane_following_max_angle_deg: float = Field(default=45.0, ge=1.0, le=89.0)
     """A vehicle whose ground velocity is at more than this angle to the ego's path (at 45 degrees: moving more
     across the path than along it) is crossing traffic: judged at its predicted place on the path, which the

@@ -310,3 +310,20 @@ def test_a_lane_change_is_a_way_out_of_a_closing_lead_where_a_lane_is_seen() -> 
     near = LOGIC.assess(_lane_step([close, far_left], "change_lane_left"), [])
     assert "rss_brake" in {v.constraint for v in near.violated}
     assert not {"escape_left", "escape_right"} & _cue_names(near, 0)
+
+
+def test_a_standing_track_stands_until_it_clearly_moves() -> None:
+    # A car parked in the next lane, standing at the first step; at the second its velocity estimate says
+    # 0.7 m/s towards the ego's lane (noise): still standing (static_release_mps 0.8). First seen at 0.7 m/s,
+    # it moves (above the 0.5 m/s threshold); a standing track that sets off at 1.2 m/s moves at once.
+    parked = {"id": "c", "class": "car", "position": [30.0, 3.5], "velocity": [-14.0, 0.0]}
+    first = LOGIC.assess(_step(0, 0.0, [parked], 14.0, "keep"), [])
+    assert "static" in _cue_names(first, 0)
+    drifting = {**parked, "position": [16.0, 3.5], "velocity": [-14.0, -0.7]}
+    held = LOGIC.assess(_step(1, 1.0, [drifting], 14.0, "keep"), [first.record])
+    assert "static" in _cue_names(held, 0) and "crossing" not in _cue_names(held, 0)
+    fresh = LOGIC.assess(_step(1, 1.0, [drifting], 14.0, "keep"), [])
+    assert "static" not in _cue_names(fresh, 0) and "crossing" in _cue_names(fresh, 0)
+    setting_off = {**drifting, "velocity": [-14.0, -1.2]}
+    moving = LOGIC.assess(_step(1, 1.0, [setting_off], 14.0, "keep"), [first.record])
+    assert "static" not in _cue_names(moving, 0) and "crossing" in _cue_names(moving, 0)
