@@ -327,3 +327,21 @@ def test_a_standing_track_stands_until_it_clearly_moves() -> None:
     setting_off = {**drifting, "velocity": [-14.0, -1.2]}
     moving = LOGIC.assess(_step(1, 1.0, [setting_off], 14.0, "keep"), [first.record])
     assert "static" not in _cue_names(moving, 0) and "crossing" in _cue_names(moving, 0)
+
+
+def test_closing_slowly_on_a_pedestrian_ahead_at_a_safe_gap_is_no_yield() -> None:
+    # Walking ahead in the ego's lane at 1.4 m/s, 5.2 m clear of the ego's bumper, the ego at 2.0 m/s (closing at
+    # 0.6 m/s): keeping on is RSS-safe (minimum 2.9 m), so the ego keeps its speed rather than braking and being
+    # released every few tenths of a second; speeding up is what it may not do.
+    walker = {"id": "p", "class": "pedestrian", "position": [8.0, 0.0], "velocity": [-0.6, 0.0]}
+    a = LOGIC.assess(_step(0, 0.0, [walker], 2.0, "accelerate"), [])
+    assert "yield_to_vru" not in {v.constraint for v in a.violated}
+    assert fallback_action(a).longitudinal == Longitudinal.KEEP
+    # 1 m clear of the bumper keeping on is unsafe: it is yielded to.
+    close = {**walker, "position": [3.8, 0.0]}
+    assert "yield_to_vru" in {
+        v.constraint for v in LOGIC.assess(_step(0, 0.0, [close], 2.0, "accelerate"), []).violated
+    }
+    # Without the ego's speed the physics cannot judge it: closing on it near ahead is enough.
+    blind = Step.model_validate({**_step(0, 0.0, [walker], 2.0, "keep").model_dump(by_alias=True), "ego": {}})
+    assert "yield_to_vru" in {v.constraint for v in LOGIC.assess(blind, []).violated}
