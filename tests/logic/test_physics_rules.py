@@ -345,3 +345,20 @@ def test_closing_slowly_on_a_pedestrian_ahead_at_a_safe_gap_is_no_yield() -> Non
     # Without the ego's speed the physics cannot judge it: closing on it near ahead is enough.
     blind = Step.model_validate({**_step(0, 0.0, [walker], 2.0, "keep").model_dump(by_alias=True), "ego": {}})
     assert "yield_to_vru" in {v.constraint for v in LOGIC.assess(blind, []).violated}
+
+
+def test_a_vanished_pedestrian_holds_the_ego_where_it_was_to_be_yielded_to() -> None:
+    # 60 m ahead walking towards the path: a predicted meeting the ego at 14 m/s can still stop for (no yield).
+    # Missed the next step, it does not hold the ego: a velocity that once predicted a far meeting is no hazard.
+    far = {"id": "p", "class": "pedestrian", "position": [60.0, -3.0], "velocity": [-14.0, 1.4]}
+    seen = LOGIC.assess(_step(0, 0.0, [far], 14.0, "keep"), [])
+    assert "conflict" in _cue_names(seen, 0) and not seen.violation
+    assert "yield_to_vru" not in {
+        v.constraint for v in LOGIC.assess(_step(1, 1.0, [], 14.0, "keep"), [seen.record]).violated
+    }
+    # 25 m ahead keeping on was unsafe (yielded to): missed the next step, it is still yielded to.
+    near = {**far, "position": [25.0, -3.0]}
+    yielded = LOGIC.assess(_step(0, 0.0, [near], 14.0, "keep"), [])
+    assert "yield_to_vru" in {v.constraint for v in yielded.violated}
+    missed = LOGIC.assess(_step(1, 1.0, [], 14.0, "keep"), [yielded.record])
+    assert "yield_to_vru" in {v.constraint for v in missed.violated}
