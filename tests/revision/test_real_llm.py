@@ -95,10 +95,11 @@ async def test_reprompt_with_the_template(llama: LlamaServer, cores: list[Revisi
 
 async def test_reprompt_with_the_llm_prompt_generator(llama: LlamaServer, cores: list[RevisionCore]) -> None:
     request = _request()
-    # One CPU thread of a 135M model writes its 48 prompt tokens in about a second (more without AMX): the
-    # bounds are those of this test model, not of the path under test.
-    core = _core(cores, llama, prompt_generator="llm", prompt_timeout_s=5.0)
-    result = await _revise(core, request)
+    # One CPU thread of a 135M model writes its 48 prompt tokens in about a second (more without AMX, and 5 s
+    # were once not enough on a loaded 2-core CI machine, where the template then stood in): the bounds are
+    # those of this test model, not of the path under test.
+    core = _core(cores, llama, prompt_generator="llm", prompt_timeout_s=12.0)
+    result = await _revise(core, request, deadline_ms=25_000.0)
     assert result.prompt_source == "llm" and result.prompt is not None
     assert result.prompt.endswith(allowed_sentence(request.safe_mask))
     assert result.latency_ms["prompt"] > 0 and result.attempts >= 1
