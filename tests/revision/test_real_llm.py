@@ -55,8 +55,9 @@ async def cores() -> AsyncIterator[list[RevisionCore]]:
 
 def _core(cores: list[RevisionCore], llama: LlamaServer, **settings: Any) -> RevisionCore:
     # The test model runs on one CPU thread: a first request (cold prompt cache, up to 64 new tokens) takes
-    # 2-3 s on a core without AMX. The bounds are the test model's; the deadline guarantee has its own test.
-    settings.setdefault("request_timeout_s", 5.0)
+    # 2-3 s on a core without AMX, and on a loaded 2-core CI machine 5 s were once not enough (the strategy then
+    # fell back). The bounds are the test model's; the deadline guarantee has its own test.
+    settings.setdefault("request_timeout_s", 15.0)
     core = RevisionCore.from_settings(
         RevisionSettings(model_url=llama.base_url, model_name=llama.model, **settings)
     )
@@ -65,7 +66,7 @@ def _core(cores: list[RevisionCore], llama: LlamaServer, **settings: Any) -> Rev
 
 
 async def _revise(
-    core: RevisionCore, request: RevisionRequest, deadline_ms: float = 12_000.0
+    core: RevisionCore, request: RevisionRequest, deadline_ms: float = 40_000.0
 ) -> RevisionResult:
     started = time.monotonic()
     result = await core.revise(
@@ -99,7 +100,7 @@ async def test_reprompt_with_the_llm_prompt_generator(llama: LlamaServer, cores:
     # were once not enough on a loaded 2-core CI machine, where the template then stood in): the bounds are
     # those of this test model, not of the path under test.
     core = _core(cores, llama, prompt_generator="llm", prompt_timeout_s=12.0)
-    result = await _revise(core, request, deadline_ms=25_000.0)
+    result = await _revise(core, request, deadline_ms=60_000.0)
     assert result.prompt_source == "llm" and result.prompt is not None
     assert result.prompt.endswith(allowed_sentence(request.safe_mask))
     assert result.latency_ms["prompt"] > 0 and result.attempts >= 1
