@@ -273,14 +273,17 @@ def observe(
             # A vehicle moving along the path (merging, cutting in, changing lanes) is judged by the RSS
             # distances with its lateral motion (see with_physics); its course crossing the corridor is a
             # conflict only when it moves at more than the lane-following angle to the path (crossing traffic).
-            crossing = entity.cls not in VEHICLE_CLASSES or abs(vd) > t.lane_following_tan * abs(
-                tx * gx + ty * gy
-            )
-            if x > 0.0 and crossing and _conflict(x, y, gx, gy, ego.speed or 0.0, path, t.lane_half_width):
+            along = tx * gx + ty * gy
+            crossing = entity.cls not in VEHICLE_CLASSES or abs(vd) > t.lane_following_tan * abs(along)
+            if (
+                x > 0.0
+                and crossing
+                and _conflict(x, y, gx, gy, ego.speed or 0.0, path, t.lane_half_width, (s, d, along, vd))
+            ):
                 cues |= _CONFLICT
         elif x > 0.0 and ego.speed is not None and (cues & _IN_PATH):
             # No motion known: treat it as standing still on the path.
-            if _conflict(x, y, 0.0, 0.0, ego.speed, path, t.lane_half_width):
+            if _conflict(x, y, 0.0, 0.0, ego.speed, path, t.lane_half_width, (s, d, 0.0, 0.0)):
                 cues |= _CONFLICT
         return Observed(track, _REGION_INDEX[region], _CLASS_INDEX[entity.cls], cues, x, y, ttc, entity.box)
     region = entity.region if entity.region is not None else Region.FRONT_CENTER
@@ -376,7 +379,7 @@ def with_physics(
     verdicts: dict[
         str, tuple[rss.LongitudinalVerdict | None, tuple[float, float] | None, tuple[float, float] | None]
     ] = {}
-    lanes = _lanes_seen(observed, motions, lane_width)
+    lanes: tuple[int, ...] | None = None  # worked out on first need (only where keeping on is unsafe)
     for i, m in enumerate(motions):
         if m is None:
             continue
@@ -391,12 +394,13 @@ def with_physics(
         )
         bits = 0
         lead = rss.longitudinal_check(kin, m, body, ego_body, p, margins) if m.s > 0.0 else None
-        own = lead
+        own_motion = True  # the verdict rests on the entity's own motion, not on a predicted conflict point
         if not committed and o.cues & _CONFLICT and (o.cls in _VRU or not o.cues & _IN_PATH):
             # On its predicted course it will be in the ego's corridor: judged there, with its speed along it.
             on_path = rss.Relative(m.s, 0.0, max(m.vs, 0.0), 0.0)
             point = rss.longitudinal_check(kin, on_path, body, ego_body, p, margins, True)
             if point is not None:
+                own_motion = False
                 if lead is None or point.gap_m - point.minimum_now_m < lead.gap_m - lead.minimum_now_m:
                     lead = _merge(point, lead)
                 else:
@@ -407,8 +411,10 @@ def with_physics(
             for k in range(4):
                 if lead.unsafe[k]:
                     bits |= _UNSAFE_ACTION[k]
-            if own is not None and own.unsafe[1] and lead is own:
+            if own_motion and lead.unsafe[1]:
                 # Keeping straight on is unsafe for this entity on its own motion: is a lane change a way out?
+                if lanes is None:
+                    lanes = _lanes_seen(observed, motions, lane_width)
                 for way in lanes:
                     if rss.lane_change_escape(kin, m, body, ego_body, way, lane_width, p):
                         bits |= _ESCAPE[way]
@@ -542,10 +548,19 @@ def _when(c0: float, c1: float, lo: float, hi: float, t0: float, t1: float) -> t
 
 
 def _conflict(
-    x: float, y: float, gx: float, gy: float, ego_speed: float, path: _Path | None, half_width: float
+    x: float,
+    y: float,
+    gx: float,
+    gy: float,
+    ego_speed: float,
+    path: _Path | None,
+    half_width: float,
+    on_path: tuple[float, float, float, float],
 ) -> bool:
     """Whether an entity at (x, y) moving at ground velocity (gx, gy) meets the ego in its corridor within the
-    time that calls for braking, the ego going on along its path at its speed or faster (see the cues above)."""
+    time that calls for braking, the ego going on along its path at its speed or faster (see the cues above).
+    ``on_path``: the entity's path coordinates and its velocity along and across the path there (s, d, vs, vd),
+    as observe has them."""
     v = ego_speed
     due = min(v / BRAKE_DECEL + BRAKE_LEAD_S, PATH_HORIZON_S)  # meetings later than this can wait
     reach = v * due + 0.5 * PATH_ACCEL * due * due + CONFLICT_AHEAD_M
@@ -570,8 +585,7 @@ def _conflict(
         return True
     # Along the road the path shows: the entity keeps its motion relative to the path (a car on a ring or a
     # curve turns with it, which a straight line misses; it may also go straight on: both are checked).
-    s0, d0, tx, ty = path.frenet(x, y)
-    vs, vd = gx * tx + gy * ty, -ty * gx + tx * gy
+    s0, d0, vs, vd = on_path
     return _meets(s0 + vs * times, d0 + vd * times, times, v, half_width)
 
 

@@ -250,8 +250,8 @@ def longitudinal_check(
     else:
         # The entity's speed towards the ego's centre line (the ego going straight) sets its RSS lateral
         # minimum, constant over the horizon; the lateral gap is linear in time. RSS's lateral distance is made
-        # for cars moving along lanes: for crossing traffic (moving more across the path than along it) only
-        # its predicted place counts, with the lateral margin of still bodies.
+        # for cars moving along lanes: for crossing traffic (at more than the lane-following angle to the path)
+        # only its predicted place counts, with the lateral margin of still bodies.
         towards = -vd if d0 > 0.0 else vd
         lat = lateral(towards, 0.0, p) if towards > 0.0 and parallel else kin.lateral_still
         limit = lat + body.half_width + ego_body.half_width
@@ -380,12 +380,11 @@ def lane_change_escape(
         return False  # not clear of it within one lane's move
     # The entity braking at a_max,brake (stopping, not reversing) and the ego keeping on: the gap is concave
     # in time, so its minimum over [0, t_clear] is at an end.
-    t_stop = rel.vs / p.brake_max
-    t = min(t_clear, t_stop)
+    gap_now = rel.s - body.half_length - ego_body.half_length
+    t = min(t_clear, rel.vs / p.brake_max)
     entity = rel.vs * t - 0.5 * p.brake_max * t * t
     ego, _ = _ego_motion(kin.speed, p.keep, t_clear)
-    gap = rel.s - body.half_length - ego_body.half_length + entity - ego
-    return min(gap, rel.s - body.half_length - ego_body.half_length) >= p.min_gap_m
+    return min(gap_now, gap_now + entity - ego) >= p.min_gap_m
 
 
 def clearing(kin: EgoKinematics, rel: Relative, body: Body, ego_body: Body) -> bool:
