@@ -259,6 +259,8 @@ def longitudinal_check(
         if abs(d0) >= limit and abs(d_end) >= limit and (d0 > 0.0) == (d_end > 0.0):
             return None  # beside the ego's corridor for the whole horizon
         close_now = abs(d0) < limit
+        if close_now and not parallel and leaves_corridor(kin, s0 - clearance, vs, d0, vd, limit, p):
+            return None  # crossing traffic on its way out of the corridor before the ego could get there
         close = tuple(abs(d0 + vd * t) < limit for t in times)
         hold_close = abs(d0 + vd * (kin.horizon_s + hold)) < limit  # still in the way once the speed is held
     if oncoming:
@@ -311,6 +313,25 @@ def longitudinal_check(
         tuple(worst),
         kin.horizon_s,
     )
+
+
+def leaves_corridor(
+    kin: EgoKinematics, gap_m: float, vs: float, d: float, vd: float, limit: float, p: RssParameters
+) -> bool:
+    """Whether crossing traffic now in the ego's corridor (``|d|`` < ``limit``, moving across it at ``vd``)
+    leaves it even if it brakes as hard as it may (a_max,brake, the front car's worst case of Definition 1)
+    before the ego, speeding up (its 'accelerate' action), could close the gap ``gap_m`` to the standstill
+    distance. A car crossing at 16 m/s is through a 3 m corridor in a fifth of a second: it is a place to stop
+    short of only while it is in the way."""
+    if abs(vd) < 1e-6:
+        return False
+    out = limit - (d if vd > 0.0 else -d)  # how far it still has to go, in its direction of motion
+    speed, b = abs(vd), p.brake_max
+    if speed * speed < 2.0 * b * out:
+        return False  # braking hard, it could stop in the corridor
+    t_exit = (speed - math.sqrt(speed * speed - 2.0 * b * out)) / b
+    ego, _ = _ego_motion(kin.speed, p.accelerate, t_exit)
+    return gap_m + min(vs, 0.0) * t_exit - ego >= p.min_gap_m
 
 
 def lane_change_unsafe(

@@ -153,9 +153,9 @@ def test_a_conflict_point_asks_no_room_to_hold_the_speed() -> None:
 
 def test_crossing_traffic_is_a_place_to_stop_short_of_not_an_oncoming_car() -> None:
     kin = rss.ego_kinematics(8.0, 1.0, P)
-    # Crossing the corridor (8 m/s across, 1 m/s towards the ego along it): Definition 1 with a front car that
+    # Crossing the corridor (5 m/s across, 1 m/s towards the ego along it): Definition 1 with a front car that
     # stops at once, 8*0.5 + 0.5*2*0.25 + 9^2/8 + 1 = 15.375 m (Definition 2 would ask 20.0 m).
-    crossing = rss.longitudinal_check(kin, rss.Relative(20.0, 1.0, -1.0, -8.0), CAR, CAR, P)
+    crossing = rss.longitudinal_check(kin, rss.Relative(20.0, 1.0, -1.0, -5.0), CAR, CAR, P)
     assert crossing is not None and crossing.minimum_now_m == pytest.approx(15.375)
     # Driving towards the ego along its lane: Definition 2, 17.75 + (10 + 11)/2*0.5 + 11^2/8 + 1 = 39.125 m.
     oncoming = rss.longitudinal_check(kin, rss.Relative(60.0, 0.0, -10.0, 0.0), CAR, CAR, P)
@@ -163,6 +163,29 @@ def test_crossing_traffic_is_a_place_to_stop_short_of_not_an_oncoming_car() -> N
     # At 40 degrees to the path (under the default 45): still traffic along the lane, Definition 2.
     diagonal = rss.longitudinal_check(kin, rss.Relative(60.0, 0.0, -10.0, 8.4), CAR, CAR, P)
     assert diagonal is not None and diagonal.minimum_now_m == pytest.approx(39.125)
+
+
+def test_crossing_traffic_on_its_way_out_of_the_corridor_is_out_of_the_way() -> None:
+    kin = rss.ego_kinematics(8.0, 1.0, P)
+
+    # In the corridor (half width 0.3625 + 1 + 1 = 2.3625 m) 1 m left of the line, crossing to the right at 8 m/s:
+    # 3.3625 m to go, and braking at a_max,brake = 6 m/s^2 it would need 64/12 = 5.33 m to stop, so it leaves,
+    # after (8 - sqrt(64 - 12*3.3625))/6 = 0.5228 s. The ego speeding up covers 8*0.5228 + 0.5228^2 = 4.456 m by
+    # then and the entity comes 0.5228 m nearer: gaps from 6 - 0.5228 - 4.456 + 1 = 5.979 m leave the metre.
+    def check(gap: float, vd: float) -> rss.LongitudinalVerdict | None:
+        return rss.longitudinal_check(kin, rss.Relative(gap + 5.0, 1.0, -1.0, vd), CAR, CAR, P)
+
+    assert check(15.0, -8.0) is None
+    assert check(6.0, -8.0) is None
+    assert check(5.9, -8.0) is not None
+    # At 6 m/s across it could stop in the corridor (36/12 = 3 m < 3.3625 m): a place to stop short of.
+    slow = check(15.0, -6.0)
+    assert slow is not None and slow.minimum_now_m == pytest.approx(15.375)
+    # Leaving by the near side is sooner: 2.3625 - 1 = 1.3625 m at 8 m/s to the left takes
+    # (8 - sqrt(64 - 12*1.3625))/6 = 0.1829 s, the ego covering 1.496 m: 3 m of gap is enough, 2 m is not.
+    assert check(3.0, 8.0) is None
+    assert check(2.0, 8.0) is not None
+    assert rss.leaves_corridor(kin, 1.0, -1.0, 1.0, 8.0, 2.3625, P) is False
 
 
 def _escape(gap: float, v_lead: float, *, d: float = 0.0, vd: float = 0.0, side: int = 1) -> bool:
