@@ -330,6 +330,7 @@ class SafetyLogic:
         explainer: features.PhysicsExplainer | None = None
         motions: list[rss.Relative | None] = []
         previous_cues: list[int] = []
+        physics = self.settings.physics
         if subset != "ego_static":
             prev = {o.track: o for o in previous.entities} if previous is not None else {}
             dt = step.timestamp - previous.timestamp if previous is not None else 0.0
@@ -344,14 +345,18 @@ class SafetyLogic:
                 standing = self.thresholds.static
                 if before is not None and before.cues & _STATIC:
                     standing = max(standing, self.settings.static_release_mps)
-                observed = features.observe(entity, track, step.ego, self.thresholds, velocity, standing)
-                if self.settings.physics:
-                    motions.append(features.relative_motion(entity, step.ego, velocity, standing))
+                # With the physics cues, the entity's motion along the path (relative_motion) comes with it.
+                moving = standing if physics else None
+                observed, motion = features.observe_with_motion(
+                    entity, track, step.ego, self.thresholds, velocity, standing, moving
+                )
+                if physics:
+                    motions.append(motion)
                 previous_cues.append(before.cues if before is not None else 0)
                 if approaching is not None and approaching[i] and entity.position is None:
                     observed = features.with_cue(observed, "approaching")
                 entities.append(observed)
-        if subset != "ego_static" and self.settings.physics:
+        if subset != "ego_static" and physics:
             entities, explainer = features.with_physics(
                 entities,
                 motions,

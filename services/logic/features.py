@@ -37,6 +37,8 @@ _UNSAFE_ACTION = (
     _CUE["unsafe_decelerate"],
     _CUE["unsafe_stop"],
 )
+_ANY_UNSAFE_ACTION = _UNSAFE_ACTION[0] | _UNSAFE_ACTION[1] | _UNSAFE_ACTION[2] | _UNSAFE_ACTION[3]
+_NO_MARGINS = (0.0, 0.0, 0.0, 0.0)  # no hysteresis: no action was unsafe for the track a step ago
 _UNSAFE_LANE_CHANGE = {1: _CUE["unsafe_lane_change_left"], -1: _CUE["unsafe_lane_change_right"]}
 _ESCAPE = {1: _CUE["escape_left"], -1: _CUE["escape_right"]}
 # A lane beside the ego's is known to be there when a vehicle is seen in it within this range along the path.
@@ -224,6 +226,20 @@ def observe(
     Regions and the lateral cues (crossing, cutting in, adjacent) are taken relative to the ego's path (its
     ``ego.path`` when given, else straight ahead); approaching / away / TTC / near are plain ranges. The
     physics cues are added for all entities of a step at once by :func:`with_physics`."""
+    return observe_with_motion(entity, track, ego, t, velocity, static_mps)[0]
+
+
+def observe_with_motion(
+    entity: Entity,
+    track: str,
+    ego: EgoState,
+    t: CueThresholds,
+    velocity: tuple[float, float] | None = None,
+    static_mps: float | None = None,
+    motion_static_mps: float | None = None,
+) -> tuple[Observed, rss.Relative | None]:
+    """:func:`observe`, and with ``motion_static_mps`` given also :func:`relative_motion` of the entity (with
+    that as its ``static_mps``; else None): one projection onto the path serves both, as the engine needs."""
     vel = entity.velocity if entity.velocity is not None else velocity
     cues = _EXISTS if vel is not None else _EXISTS | _UNKNOWN_MOTION
     ttc: float | None = None
@@ -242,8 +258,16 @@ def observe(
             cues |= _NEAR_PATH
             if abs(d) <= t.lane_half_width:
                 cues |= _IN_PATH
+        motion: rss.Relative | None = None
         if vel is not None:
             vx, vy = vel
+            if motion_static_mps is not None and ego.speed is not None:
+                # As relative_motion has it (its own test of standing, on the squared ground speed).
+                mx, my = vx + ego.speed, vy
+                if mx * mx + my * my < motion_static_mps * motion_static_mps:
+                    motion = rss.Relative(s, d, 0.0, 0.0)
+                else:
+                    motion = rss.Relative(s, d, mx * tx + my * ty, -ty * mx + tx * my)
             range_rate = (x * vx + y * vy) / dist if dist > 1e-6 else -math.hypot(vx, vy)
             if range_rate < -t.motion:
                 cues |= _APPROACHING
@@ -285,9 +309,12 @@ def observe(
             # No motion known: treat it as standing still on the path.
             if _conflict(x, y, 0.0, 0.0, ego.speed, path, t.lane_half_width, (s, d, 0.0, 0.0)):
                 cues |= _CONFLICT
-        return Observed(track, _REGION_INDEX[region], _CLASS_INDEX[entity.cls], cues, x, y, ttc, entity.box)
+        observed = Observed(
+            track, _REGION_INDEX[region], _CLASS_INDEX[entity.cls], cues, x, y, ttc, entity.box
+        )
+        return observed, motion
     region = entity.region if entity.region is not None else Region.FRONT_CENTER
-    return Observed(track, _REGION_INDEX[region], _CLASS_INDEX[entity.cls], cues, box=entity.box)
+    return Observed(track, _REGION_INDEX[region], _CLASS_INDEX[entity.cls], cues, box=entity.box), None
 
 
 def _frenet(path: _Path | None, x: float, y: float) -> tuple[float, float, float, float]:
@@ -387,10 +414,14 @@ def with_physics(
         body = physics.bodies[o.cls]
         prev = previous_cues[i]
         margins = (
-            (release if prev & _UNSAFE_ACTION[0] else 0.0),
-            (release if prev & _UNSAFE_ACTION[1] else 0.0),
-            (release if prev & _UNSAFE_ACTION[2] else 0.0),
-            (release if prev & _UNSAFE_ACTION[3] else 0.0),
+            (
+                (release if prev & _UNSAFE_ACTION[0] else 0.0),
+                (release if prev & _UNSAFE_ACTION[1] else 0.0),
+                (release if prev & _UNSAFE_ACTION[2] else 0.0),
+                (release if prev & _UNSAFE_ACTION[3] else 0.0),
+            )
+            if prev & _ANY_UNSAFE_ACTION
+            else _NO_MARGINS
         )
         bits = 0
         lead = rss.longitudinal_check(kin, m, body, ego_body, p, margins) if m.s > 0.0 else None

@@ -173,6 +173,9 @@ class EgoKinematics:
     rear_opposite_now: float
     lateral_still: float  # RSS lateral minimum for two laterally still bodies
     lateral_lane_change: float  # the same with the ego moving towards the other at its lane-change speed
+    # The lane change's sampled times (the horizon's, then the response time after it) with the ego's lateral
+    # move by then at the lane-change speed (before the lane width caps it).
+    lane_change: tuple[tuple[float, float], ...] = ()
 
 
 def ego_kinematics(ego_speed: float, horizon_s: float, p: RssParameters) -> EgoKinematics:
@@ -196,6 +199,7 @@ def ego_kinematics(ego_speed: float, horizon_s: float, p: RssParameters) -> EgoK
         _rear_opposite(ego_speed, p),
         lateral(0.0, 0.0, p),
         lateral(p.lane_change_mps, 0.0, p),
+        tuple((t, p.lane_change_mps * t) for t in (*times, horizon_s + p.response_time_s)),
     )
 
 
@@ -224,7 +228,11 @@ def longitudinal_check(
     s0, d0, vs, vd = rel.s, rel.d, rel.vs, rel.vd
     if s0 <= 0.0:
         return None
+    # Hot path (every entity ahead, every step): max(x, 0.0) is written ``0.0 if x < 0.0 else x`` (the same value,
+    # -0.0 included), and what repeats across actions and sampled times is worked out once.
     times = kin.times
+    last = len(times) - 1
+    horizon = kin.horizon_s
     clearance = body.half_length + ego_body.half_length
     # Definition 2 is for cars driving towards each other along a lane; traffic crossing the path (moving at
     # more than the lane-following angle to it) is a place the ego must be able to stop short of, whatever it
@@ -232,16 +240,20 @@ def longitudinal_check(
     parallel = lateral_always or abs(vd) <= p.lane_following_tan * abs(vs)
     oncoming = vs < 0.0 and parallel
     front = 0.0 if vs < 0.0 else vs * vs / (2.0 * p.brake_max)
-    # Clearly safe for every action (the fastest ego, the largest minimum, the largest margin): done.
-    end = len(times) - 1
-    closing = kin.dist[0][end] - vs * kin.horizon_s + max(kin.speeds[0][end] - vs, 0.0) * p.accelerate_hold_s
-    if oncoming:
-        need = kin.rear_opposite[0][end] + _front_opposite(vs, p)
-    else:
-        need = max(kin.rear_same[0][end] - front, 0.0)
-    if s0 - clearance - max(closing, 0.0) > need + p.min_gap_m + max(release_margins_m):
-        return None
     hold = p.accelerate_hold_s
+    min_gap = p.min_gap_m
+    # Clearly safe for every action (the fastest ego, the largest minimum, the largest margin): done.
+    faster = kin.speeds[0][last] - vs
+    closing = kin.dist[0][last] - vs * horizon + (0.0 if faster < 0.0 else faster) * hold
+    if oncoming:
+        front_oncoming = _front_opposite(vs, p)
+        need = kin.rear_opposite[0][last] + front_oncoming
+    else:
+        need = kin.rear_same[0][last] - front
+        if need < 0.0:
+            need = 0.0
+    if s0 - clearance - (0.0 if closing < 0.0 else closing) > need + min_gap + max(release_margins_m):
+        return None
     if lateral_always:
         # A conflict point is in the way while the entity crosses it, not after: no room to hold a speed is
         # asked for (the entity is gone by then).
@@ -255,52 +267,78 @@ def longitudinal_check(
         towards = -vd if d0 > 0.0 else vd
         lat = lateral(towards, 0.0, p) if towards > 0.0 and parallel else kin.lateral_still
         limit = lat + body.half_width + ego_body.half_width
-        d_end = d0 + vd * kin.horizon_s
+        d_end = d0 + vd * horizon
         if abs(d0) >= limit and abs(d_end) >= limit and (d0 > 0.0) == (d_end > 0.0):
             return None  # beside the ego's corridor for the whole horizon
         close_now = abs(d0) < limit
         if close_now and not parallel and leaves_corridor(kin, s0 - clearance, vs, d0, vd, limit, p):
             return None  # crossing traffic on its way out of the corridor before the ego could get there
-        close = tuple(abs(d0 + vd * t) < limit for t in times)
-        hold_close = abs(d0 + vd * (kin.horizon_s + hold)) < limit  # still in the way once the speed is held
+        close = tuple([abs(d0 + vd * t) < limit for t in times])
+        hold_close = abs(d0 + vd * (horizon + hold)) < limit  # still in the way once the speed is held
     if oncoming:
-        front, rears, rear_now, same = _front_opposite(vs, p), kin.rear_opposite, kin.rear_opposite_now, False
+        front, rears, rear_now, same = front_oncoming, kin.rear_opposite, kin.rear_opposite_now, False
     else:
         rears, rear_now, same = kin.rear_same, kin.rear_same_now, True
-    min_gap = p.min_gap_m
     gap_now = s0 - clearance
-    min_now = (max(rear_now - front, 0.0) if same else rear_now + front) + min_gap
+    if same:
+        min_now = rear_now - front
+        if min_now < 0.0:
+            min_now = 0.0
+        min_now += min_gap
+    else:
+        min_now = rear_now + front + min_gap
     unsafe_now = close_now and gap_now < min_now
-    last = len(times) - 1
+    any_close = True in close
+    # Only the sampled times where the entity is laterally close can be critical; the end of the horizon
+    # also counts for the shortfall's change (unsafe now) and for holding the speed reached (accelerate).
+    inner = [k for k in range(last) if close[k]]
+    close_end = close[last]
+    ahead = [s0 + vs * t for t in times]  # the entity keeps its velocity
+    held_speed = vs - kin.speeds[0][last]
+    dists = kin.dist
     unsafe: list[bool] = []
     worst: list[tuple[float, float]] = []
     for i in range(4):
         margin = release_margins_m[i]
-        dist, rear, speeds = kin.dist[i], rears[i], kin.speeds[i]
+        dist, rear = dists[i], rears[i]
         worst_deficit = -math.inf
         crit = (gap_now, min_now + margin) if unsafe_now else (math.inf, 0.0)
-        end_deficit = 0.0
-        for k, t in enumerate(times):
-            gap = s0 + vs * t - dist[k] - clearance  # the entity keeps its velocity
-            need = (max(rear[k] - front, 0.0) if same else rear[k] + front) + min_gap + margin
-            if k == last:
-                end_deficit = need - gap
-                if i == 0 and close[k] and hold_close:
-                    # Speeding up must leave room to hold the speed reached for a while longer behind an entity
-                    # that stays in the way: without it a driver that always asks to accelerate would be let
-                    # through, braked, and let through again.
-                    held = gap + (vs - speeds[k]) * hold
-                    if need - held > worst_deficit:
-                        worst_deficit = need - held
-                        if not unsafe_now:
-                            crit = (held, need)
-            if close[k] and need - gap > worst_deficit:
+        for k in inner:
+            gap = ahead[k] - dist[k] - clearance
+            if same:
+                need = rear[k] - front
+                need = (0.0 if need < 0.0 else need) + min_gap + margin
+            else:
+                need = rear[k] + front + min_gap + margin
+            if need - gap > worst_deficit:
                 worst_deficit = need - gap
+                if not unsafe_now:
+                    crit = (gap, need)
+        end_deficit = 0.0
+        if close_end or unsafe_now:
+            gap = ahead[last] - dist[last] - clearance
+            if same:
+                need = rear[last] - front
+                need = (0.0 if need < 0.0 else need) + min_gap + margin
+            else:
+                need = rear[last] + front + min_gap + margin
+            end_deficit = need - gap
+            if i == 0 and close_end and hold_close:
+                # Speeding up must leave room to hold the speed reached for a while longer behind an entity
+                # that stays in the way: without it a driver that always asks to accelerate would be let
+                # through, braked, and let through again.
+                held = gap + held_speed * hold
+                if need - held > worst_deficit:
+                    worst_deficit = need - held
+                    if not unsafe_now:
+                        crit = (held, need)
+            if close_end and end_deficit > worst_deficit:
+                worst_deficit = end_deficit
                 if not unsafe_now:
                     crit = (gap, need)
         if unsafe_now:
             deficit_now = min_now + margin - gap_now
-            bad = not (any(close) and worst_deficit <= deficit_now and end_deficit < deficit_now - 1e-6)
+            bad = not (any_close and worst_deficit <= deficit_now and end_deficit < deficit_now - 1e-6)
         else:
             bad = worst_deficit > 0.0
         unsafe.append(bad)
@@ -311,7 +349,7 @@ def longitudinal_check(
         unsafe_now,
         (unsafe[0], unsafe[1], unsafe[2], unsafe[3]),
         tuple(worst),
-        kin.horizon_s,
+        horizon,
     )
 
 
@@ -347,32 +385,58 @@ def lane_change_unsafe(
     and the response time after it, bring the ego within the RSS distances of the entity: (gap, minimum) of the
     violation, or None when the change is safe with respect to it. Vehicles ahead and behind count: behind,
     the entity is the rear car of Definition 1 (a faster car closing from behind in the target lane)."""
-    if rel.d * side < 0.5 * lane_width_m - body.half_width:
+    s0, d0, vs, vd = rel.s, rel.d, rel.vs, rel.vd
+    if d0 * side < 0.5 * lane_width_m - body.half_width:
         return None  # on the other side, or in the ego's own lane
     ego_speed = kin.speed
-    width = body.half_width + ego_body.half_width
     clearance = body.half_length + ego_body.half_length
-    v_other = max(rel.vs, 0.0)
-    ahead_min = max(kin.rear_same_now - v_other * v_other / (2.0 * p.brake_max), 0.0) + p.min_gap_m
-    behind_min = max(_rear_same(v_other, p) - ego_speed * ego_speed / (2.0 * p.brake_max), 0.0) + p.min_gap_m
+    v_other = 0.0 if vs < 0.0 else vs  # max(vs, 0.0)
+    # The minimum ahead and the one behind are worked out where first needed (the same values either way).
+    ahead_min = behind_min = math.nan
     # Clearly clear ahead or behind over the whole manoeuvre: done.
     span = kin.horizon_s + p.response_time_s
-    if rel.s >= 0.0 and rel.s - clearance - max(ego_speed - rel.vs, 0.0) * span > ahead_min:
-        return None
-    if rel.s < 0.0 and -rel.s - clearance - max(rel.vs - ego_speed, 0.0) * span > behind_min:
-        return None
-    for t in (*kin.times, kin.horizon_s + p.response_time_s):  # committed to the manoeuvre until it responds
-        ego_d = side * min(p.lane_change_mps * t, lane_width_m)
-        s = rel.s + (rel.vs - ego_speed) * t
-        d = rel.d + rel.vd * t - ego_d
-        lat_min = kin.lateral_lane_change if side * d > 0.0 else kin.lateral_still
+    if s0 >= 0.0:
+        ahead_min = _ahead_minimum(kin, v_other, p)
+        closing = ego_speed - vs
+        if s0 - clearance - (0.0 if closing < 0.0 else closing) * span > ahead_min:
+            return None
+    else:
+        behind_min = _behind_minimum(ego_speed, v_other, p)
+        closing = vs - ego_speed
+        if -s0 - clearance - (0.0 if closing < 0.0 else closing) * span > behind_min:
+            return None
+    width = body.half_width + ego_body.half_width
+    lat_towards, lat_still = kin.lateral_lane_change, kin.lateral_still
+    relative = vs - ego_speed
+    for t, moved in kin.lane_change:  # committed to the manoeuvre until it responds
+        ego_d = side * (lane_width_m if lane_width_m < moved else moved)  # side * min(moved, lane_width_m)
+        s = s0 + relative * t
+        d = d0 + vd * t - ego_d
+        lat_min = lat_towards if side * d > 0.0 else lat_still
         if abs(d) - width >= lat_min:
             continue
         gap = abs(s) - clearance
-        minimum = ahead_min if s >= 0.0 else behind_min
+        if s >= 0.0:
+            if ahead_min != ahead_min:  # not yet worked out (NaN)
+                ahead_min = _ahead_minimum(kin, v_other, p)
+            minimum = ahead_min
+        else:
+            if behind_min != behind_min:
+                behind_min = _behind_minimum(ego_speed, v_other, p)
+            minimum = behind_min
         if gap < minimum:
             return gap, minimum
     return None
+
+
+def _ahead_minimum(kin: EgoKinematics, v_other: float, p: RssParameters) -> float:
+    """The ego as the rear car of Definition 1 behind an entity at ``v_other``, plus the standstill distance."""
+    return max(kin.rear_same_now - v_other * v_other / (2.0 * p.brake_max), 0.0) + p.min_gap_m
+
+
+def _behind_minimum(ego_speed: float, v_other: float, p: RssParameters) -> float:
+    """The entity at ``v_other`` as the rear car of Definition 1 behind the ego, plus the standstill distance."""
+    return max(_rear_same(v_other, p) - ego_speed * ego_speed / (2.0 * p.brake_max), 0.0) + p.min_gap_m
 
 
 def lane_change_escape(
