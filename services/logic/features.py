@@ -400,8 +400,13 @@ def with_physics(
     p = physics.params
     kin = physics.kinematics(ego_speed)
     ego_body = physics.ego_body
+    bodies = physics.bodies
+    headway_min = physics.headway_min_s
     release = physics.release_margin_m + physics.release_margin_s * ego_speed
     lane_width = 2.0 * t.lane_half_width
+    # Per-step constants of the lane-change test below (the same values as written out per entity).
+    own_lane_edge, lane_change_reach = 0.5 * lane_width, 2.5 * lane_width
+    longitudinal_check, lane_change_unsafe = rss.longitudinal_check, rss.lane_change_unsafe
     out = list(observed)
     verdicts: dict[
         str, tuple[rss.LongitudinalVerdict | None, tuple[float, float] | None, tuple[float, float] | None]
@@ -411,7 +416,7 @@ def with_physics(
         if m is None:
             continue
         o = observed[i]
-        body = physics.bodies[o.cls]
+        body = bodies[o.cls]
         prev = previous_cues[i]
         margins = (
             (
@@ -424,12 +429,12 @@ def with_physics(
             else _NO_MARGINS
         )
         bits = 0
-        lead = rss.longitudinal_check(kin, m, body, ego_body, p, margins) if m.s > 0.0 else None
+        lead = longitudinal_check(kin, m, body, ego_body, p, margins) if m.s > 0.0 else None
         own_motion = True  # the verdict rests on the entity's own motion, not on a predicted conflict point
         if not committed and o.cues & _CONFLICT and (o.cls in _VRU or not o.cues & _IN_PATH):
             # On its predicted course it will be in the ego's corridor: judged there, with its speed along it.
             on_path = rss.Relative(m.s, 0.0, max(m.vs, 0.0), 0.0)
-            point = rss.longitudinal_check(kin, on_path, body, ego_body, p, margins, True)
+            point = longitudinal_check(kin, on_path, body, ego_body, p, margins, True)
             if point is not None:
                 own_motion = False
                 if lead is None or point.gap_m - point.minimum_now_m < lead.gap_m - lead.minimum_now_m:
@@ -439,22 +444,30 @@ def with_physics(
         if lead is not None:
             if lead.unsafe_now:
                 bits |= _RSS_UNSAFE
-            for k in range(4):
-                if lead.unsafe[k]:
-                    bits |= _UNSAFE_ACTION[k]
-            if own_motion and lead.unsafe[1]:
-                # Keeping straight on is unsafe for this entity on its own motion: is a lane change a way out?
-                if lanes is None:
-                    lanes = _lanes_seen(observed, motions, lane_width)
-                for way in lanes:
-                    if rss.lane_change_escape(kin, m, body, ego_body, way, lane_width, p):
-                        bits |= _ESCAPE[way]
-            if rss.time_headway(lead.gap_m, ego_speed) < physics.headway_min_s and abs(m.d) < lane_width:
+            accelerate, keep, decelerate, stop = lead.unsafe
+            if accelerate:
+                bits |= _UNSAFE_ACTION[0]
+            if keep:
+                bits |= _UNSAFE_ACTION[1]
+                if own_motion:
+                    # Keeping straight on is unsafe for this entity on its own motion: is a lane change a way
+                    # out?
+                    if lanes is None:
+                        lanes = _lanes_seen(observed, motions, lane_width)
+                    for way in lanes:
+                        if rss.lane_change_escape(kin, m, body, ego_body, way, lane_width, p):
+                            bits |= _ESCAPE[way]
+            if decelerate:
+                bits |= _UNSAFE_ACTION[2]
+            if stop:
+                bits |= _UNSAFE_ACTION[3]
+            if rss.time_headway(lead.gap_m, ego_speed) < headway_min and abs(m.d) < lane_width:
                 bits |= _SHORT_HEADWAY
-        side = 1 if m.d > 0.0 else -1
+        d = m.d
+        side = 1 if d > 0.0 else -1
         hit = (
-            rss.lane_change_unsafe(kin, m, body, ego_body, side, lane_width, p)
-            if m.d * side >= 0.5 * lane_width - body.half_width and abs(m.d) < 2.5 * lane_width
+            lane_change_unsafe(kin, m, body, ego_body, side, lane_width, p)
+            if d * side >= own_lane_edge - body.half_width and abs(d) < lane_change_reach
             else None
         )
         if hit is not None:

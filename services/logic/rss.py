@@ -258,7 +258,7 @@ def longitudinal_check(
         # A conflict point is in the way while the entity crosses it, not after: no room to hold a speed is
         # asked for (the entity is gone by then).
         close_now, hold_close = True, False
-        close = (True,) * len(times)
+        close = [True] * len(times)
     else:
         # The entity's speed towards the ego's centre line (the ego going straight) sets its RSS lateral
         # minimum, constant over the horizon; the lateral gap is linear in time. RSS's lateral distance is made
@@ -273,7 +273,9 @@ def longitudinal_check(
         close_now = abs(d0) < limit
         if close_now and not parallel and leaves_corridor(kin, s0 - clearance, vs, d0, vd, limit, p):
             return None  # crossing traffic on its way out of the corridor before the ego could get there
-        close = tuple([abs(d0 + vd * t) < limit for t in times])
+        close = []
+        for t in times:
+            close.append(abs(d0 + vd * t) < limit)
         hold_close = abs(d0 + vd * (horizon + hold)) < limit  # still in the way once the speed is held
     if oncoming:
         front, rears, rear_now, same = front_oncoming, kin.rear_opposite, kin.rear_opposite_now, False
@@ -291,9 +293,14 @@ def longitudinal_check(
     any_close = True in close
     # Only the sampled times where the entity is laterally close can be critical; the end of the horizon
     # also counts for the shortfall's change (unsafe now) and for holding the speed reached (accelerate).
-    inner = [k for k in range(last) if close[k]]
+    # (Plain loops: a comprehension costs a call of its own, a measured share here.)
+    ahead: list[float] = []  # the entity keeps its velocity
+    inner: list[int] = []
+    for k, t in enumerate(times):
+        ahead.append(s0 + vs * t)
+        if close[k] and k < last:
+            inner.append(k)
     close_end = close[last]
-    ahead = [s0 + vs * t for t in times]  # the entity keeps its velocity
     held_speed = vs - kin.speeds[0][last]
     dists = kin.dist
     unsafe: list[bool] = []
@@ -310,8 +317,9 @@ def longitudinal_check(
                 need = (0.0 if need < 0.0 else need) + min_gap + margin
             else:
                 need = rear[k] + front + min_gap + margin
-            if need - gap > worst_deficit:
-                worst_deficit = need - gap
+            deficit = need - gap
+            if deficit > worst_deficit:
+                worst_deficit = deficit
                 if not unsafe_now:
                     crit = (gap, need)
         end_deficit = 0.0
