@@ -175,7 +175,7 @@ class EgoKinematics:
     lateral_lane_change: float  # the same with the ego moving towards the other at its lane-change speed
     # The lane change's sampled times (the horizon's, then the response time after it) with the ego's lateral
     # move by then at the lane-change speed (before the lane width caps it).
-    lane_change: tuple[tuple[float, float], ...] = ()
+    lane_change: tuple[tuple[float, float], ...]
 
 
 def ego_kinematics(ego_speed: float, horizon_s: float, p: RssParameters) -> EgoKinematics:
