@@ -5,8 +5,11 @@
         decision = guard.check({"session_id": "car-1", "seq": 1, "timestamp": 0.0, "action": {"text": "stop"}})
 
 Errors are the server's taxonomy (:mod:`services.core.errors`): InvalidInput, Conflict, TooLarge, RateLimited,
-Unauthenticated, Forbidden, NotReady, ... Retries (with exponential backoff) cover connection failures, 503 and
-429; re-sending a step is safe because an identical retry of a seq returns the same decision.
+Unauthenticated, Forbidden, NotReady, ... read from the gRPC status details (ErrorInfo reason) or the REST
+body's ``error``, the code or status only when there are none. Retries (exponential backoff, at least the
+server's RetryInfo / Retry-After) cover the table's retryable errors only: connection failures, NotReady (503 /
+UNAVAILABLE) and RateLimited (429 / RESOURCE_EXHAUSTED); a too-large request is never re-sent. Re-sending a
+step is safe because an identical retry of a seq returns the same decision.
 """
 
 from clients.python._client import AsyncGuardClient, GuardClient

@@ -14,7 +14,7 @@ import grpc
 import grpc.aio
 import httpx
 
-from clients.python._errors import RETRYABLE_GRPC, RETRYABLE_STATUS, from_grpc, from_http
+from clients.python._errors import from_grpc, from_http, retry_delay
 from services.core.domain import Step
 from services.core.errors import GuardError, NotReady
 from services.core.wire import decision_from_proto, step_to_proto
@@ -71,10 +71,10 @@ def _response(message: gateway_pb2.CheckResponse) -> CheckResponse:
 def _check_http(response: httpx.Response) -> Any:
     if response.status_code >= 400:
         try:
-            detail = response.json().get("detail")
+            body = response.json()
         except ValueError:
-            detail = response.text
-        raise from_http(response.status_code, detail)
+            body = response.text
+        raise from_http(response.status_code, body, response.headers)
     return response.json()
 
 
@@ -95,23 +95,25 @@ class _Base:
         self.headers = {"authorization": f"Bearer {api_key}"} if api_key else {}
         self.metadata = tuple(self.headers.items())
 
-    def _delay(self, attempt: int) -> float:
-        return float(self.backoff_s * 2.0**attempt * (0.5 + random.random()))
-
-    @staticmethod
-    def _retryable(exc: Exception) -> bool:
-        if isinstance(exc, httpx.TransportError):
-            return True
-        if isinstance(exc, grpc.RpcError):
-            return exc.code().name in RETRYABLE_GRPC
-        return False
+    def _delay(self, attempt: int, error: Exception) -> float | None:
+        """The wait before retry ``attempt + 1`` after ``error``, or None not to retry: only retryable
+        errors of the table (:mod:`services.core.errors`) are, after the exponential backoff or the server's
+        ``RetryInfo`` / ``Retry-After``, whichever is longer; a server asking for longer than the client's
+        timeout gets its error back at once (with ``retry_after_s``)."""
+        if attempt >= self.retries or not isinstance(error, GuardError) or not error.retryable:
+            return None
+        backoff = float(self.backoff_s * 2.0**attempt * (0.5 + random.random()))
+        asked = retry_delay(error)
+        if asked is None:
+            return backoff
+        return max(backoff, asked) if asked <= self.timeout_s else None
 
     @staticmethod
     def _translate(exc: Exception) -> Exception:
         if isinstance(exc, httpx.TransportError):
             return NotReady(f"cannot reach the guard: {exc!r}")
         if isinstance(exc, grpc.RpcError):
-            return from_grpc(exc.code().name, exc.details() or "")
+            return from_grpc(exc)
         return exc
 
 
@@ -132,13 +134,14 @@ class GuardClient(_Base):
         for attempt in range(self.retries + 1):
             try:
                 return fn()
-            except GuardError as exc:
-                if exc.status_code not in RETRYABLE_STATUS or attempt == self.retries:
-                    raise
             except Exception as exc:
-                if not self._retryable(exc) or attempt == self.retries:
-                    raise self._translate(exc) from exc
-            time.sleep(self._delay(attempt))
+                error = self._translate(exc)
+                delay = self._delay(attempt, error)
+                if delay is None:
+                    if error is exc:
+                        raise
+                    raise error from exc
+                time.sleep(delay)
         raise AssertionError("unreachable")
 
     def check(
@@ -205,13 +208,14 @@ class AsyncGuardClient(_Base):
         for attempt in range(self.retries + 1):
             try:
                 return await fn()
-            except GuardError as exc:
-                if exc.status_code not in RETRYABLE_STATUS or attempt == self.retries:
-                    raise
             except Exception as exc:
-                if not self._retryable(exc) or attempt == self.retries:
-                    raise self._translate(exc) from exc
-            await asyncio.sleep(self._delay(attempt))
+                error = self._translate(exc)
+                delay = self._delay(attempt, error)
+                if delay is None:
+                    if error is exc:
+                        raise
+                    raise error from exc
+                await asyncio.sleep(delay)
         raise AssertionError("unreachable")
 
     async def check(

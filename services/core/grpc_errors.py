@@ -1,15 +1,16 @@
 """gRPC plumbing shared by the services: the error interceptor and a server with health and reflection.
 
 :class:`ErrorInterceptor` is the gRPC twin of :func:`services.core.rest.install_error_handlers`: a
-:class:`GuardError` becomes the status code its class names (``grpc_code``) with its message as details;
-anything else is a bug, logged with its traceback and answered ``INTERNAL`` with a generic message.
+:class:`GuardError` becomes the status code of its row of the table (:mod:`services.core.errors`) with its
+message and the ``google.rpc.Status`` details of :mod:`services.core.error_details`; anything else is a bug,
+logged with its traceback and answered ``INTERNAL`` with a generic message (and ErrorInfo reason INTERNAL).
 """
 
 from __future__ import annotations
 
 import logging
 from collections.abc import Awaitable, Callable, Sequence
-from typing import TYPE_CHECKING, Any, TypeAlias
+from typing import TYPE_CHECKING, Any, NoReturn, TypeAlias
 
 import grpc
 import grpc.aio
@@ -17,22 +18,23 @@ from grpc_health.v1 import health_pb2, health_pb2_grpc
 from grpc_health.v1._async import HealthServicer
 from grpc_reflection.v1alpha import reflection
 
+from services.core.error_details import INTERNAL_DETAILS as INTERNAL_DETAILS
+from services.core.error_details import rpc_status_of
+from services.core.error_details import status_code as status_code
 from services.core.errors import GuardError
 
 log = logging.getLogger(__name__)
-
-#: ``GuardError.grpc_code`` name -> status code; names that are not gRPC codes map to INTERNAL.
-STATUS_CODES: dict[str, grpc.StatusCode] = {code.name: code for code in grpc.StatusCode}
-
-INTERNAL_DETAILS = "internal error"
 
 if TYPE_CHECKING:  # the grpc classes are generic only in their stubs
     Handler: TypeAlias = grpc.RpcMethodHandler[Any, Any]
     Context: TypeAlias = grpc.aio.ServicerContext[Any, Any]
 
 
-def status_code(exc: GuardError) -> grpc.StatusCode:
-    return STATUS_CODES.get(exc.grpc_code, grpc.StatusCode.INTERNAL)
+async def abort(context: Context, exc: GuardError | None) -> NoReturn:
+    """End the call with ``exc``'s status and details (None: an unexpected error, INTERNAL)."""
+    status = rpc_status_of(exc)
+    await context.abort(status.code, status.details, status.trailing_metadata)
+    raise AssertionError("context.abort returned")  # it raises AbortError
 
 
 class MethodInterceptor(grpc.aio.ServerInterceptor):
@@ -86,10 +88,10 @@ def _guarded(behavior: Callable[..., Any], method: str) -> Callable[[Any, Contex
         except grpc.aio.AbortError:
             raise  # the handler aborted with a status of its own
         except GuardError as exc:
-            await context.abort(status_code(exc), exc.message)
+            await abort(context, exc)
         except Exception:
             log.exception("unhandled error in %s", method)
-            await context.abort(grpc.StatusCode.INTERNAL, INTERNAL_DETAILS)
+            await abort(context, None)
 
     return guarded
 

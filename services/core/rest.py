@@ -3,6 +3,7 @@ guard."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Awaitable, Callable
 from http import HTTPStatus
 from typing import Any
@@ -16,34 +17,7 @@ from starlette.convertors import CONVERTOR_TYPES, Convertor, register_url_conver
 from starlette.exceptions import HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from services.core.errors import (
-    Conflict,
-    DeadlineExceeded,
-    Forbidden,
-    GuardError,
-    InvalidInput,
-    NotFound,
-    NotReady,
-    RateLimited,
-    TooLarge,
-    Unauthenticated,
-)
-
-# The taxonomy's name for an HTTP status the framework answers itself (bad body encoding, unknown route, ...).
-_ERROR_NAMES = {
-    cls.status_code: cls.__name__
-    for cls in (
-        InvalidInput,
-        NotFound,
-        Conflict,
-        TooLarge,
-        Unauthenticated,
-        Forbidden,
-        RateLimited,
-        NotReady,
-        DeadlineExceeded,
-    )
-}
+from services.core.errors import GuardError, NotReady, RateLimited, error_name
 
 
 class FieldError(BaseModel):
@@ -62,8 +36,10 @@ class ErrorBody(BaseModel):
 
 
 def _error_name(status: int) -> str:
-    if status in _ERROR_NAMES:
-        return _ERROR_NAMES[status]
+    # The taxonomy's name for an HTTP status the framework answers itself (bad body encoding, unknown route).
+    name = error_name(status)
+    if name is not None:
+        return name
     try:
         return "".join(HTTPStatus(status).phrase.split())
     except ValueError:
@@ -153,7 +129,12 @@ def install_error_handlers(app: FastAPI) -> None:
 
     async def guard_error(_: Request, exc: Exception) -> JSONResponse:
         assert isinstance(exc, GuardError)
-        return JSONResponse({"error": type(exc).__name__, "detail": exc.message}, status_code=exc.status_code)
+        headers = None
+        if isinstance(exc, RateLimited) and exc.retry_after_s is not None:
+            headers = {"retry-after": str(max(1, math.ceil(exc.retry_after_s)))}  # whole seconds (RFC 9110)
+        return JSONResponse(
+            {"error": type(exc).__name__, "detail": exc.message}, status_code=exc.status_code, headers=headers
+        )
 
     async def invalid_request(_: Request, exc: Exception) -> JSONResponse:
         assert isinstance(exc, RequestValidationError)

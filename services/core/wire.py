@@ -21,25 +21,33 @@ from services.core.domain import (
     TrafficLight,
     ViolatedConstraint,
 )
-from services.core.errors import InvalidInput
+from services.core.errors import FieldViolation, InvalidInput
 from services.proto_gen.guardad.v1 import types_pb2
 
 M = TypeVar("M", bound=BaseModel)
+
+
+def invalid(exc: ValidationError, what: str) -> InvalidInput:
+    """A pydantic validation error as :class:`InvalidInput`, one field violation per error, each named by its
+    dotted path under ``what`` (``step.entities.0.class``, as the REST body's ``loc``)."""
+    fields = [
+        FieldViolation(".".join([what, *(str(p) for p in err["loc"])]), str(err["msg"]))
+        for err in exc.errors()
+    ]
+    problems = "; ".join(f"{f.field}: {f.description}" for f in fields)
+    return InvalidInput(f"invalid {what}: {problems}", fields=fields)
 
 
 def validate(model: type[M], data: dict[str, Any], what: str) -> M:
     try:
         return model.model_validate(data)
     except ValidationError as exc:
-        problems = "; ".join(
-            f"{'.'.join([what, *(str(p) for p in err['loc'])])}: {err['msg']}" for err in exc.errors()
-        )
-        raise InvalidInput(f"invalid {what}: {problems}") from None
+        raise invalid(exc, what) from None
 
 
 def required(message: Any, field: str, where: str) -> None:
     if not message.HasField(field):
-        raise InvalidInput(f"{where}.{field} is required")
+        raise InvalidInput.field(f"{where}.{field}", "is required")
 
 
 def opt(message: Any, field: str) -> Any:

@@ -12,10 +12,11 @@ from collections.abc import AsyncIterator, Awaitable, Callable
 from typing import TYPE_CHECKING
 
 import grpc.aio
+from pydantic import ValidationError
 
 from services.core.errors import GuardError, InvalidInput
-from services.core.grpc_errors import MethodInterceptor, build_grpc_server, status_code
-from services.core.wire import decision_to_proto, step_from_proto
+from services.core.grpc_errors import MethodInterceptor, abort, build_grpc_server, status_code
+from services.core.wire import decision_to_proto, invalid, step_from_proto
 from services.gateway.core import GatewayCore
 from services.gateway.metrics import GatewayMetrics
 from services.gateway.schema import CheckInput, CheckOptions, CheckResponse
@@ -36,7 +37,7 @@ def _authorization(context: Context) -> str | None:
 
 def input_from_proto(message: gateway_pb2.CheckRequest, *, where: str = "step") -> CheckInput:
     if not message.HasField("step"):
-        raise InvalidInput(f"{where} is required")
+        raise InvalidInput.field(where, "is required")
     step = step_from_proto(message.step, where=where)
     frame: bytes | None = None
     if message.HasField("frame"):
@@ -52,8 +53,9 @@ def input_from_proto(message: gateway_pb2.CheckRequest, *, where: str = "step") 
             model=o.model if o.HasField("model") else None,
             resubmit=o.resubmit,
         )
-    except ValueError as exc:
-        raise InvalidInput(f"{where}.options: {exc}") from exc
+    except ValidationError as exc:
+        fields = invalid(exc, f"{where}.options").fields
+        raise InvalidInput(f"{where}.options: {exc}", fields=fields) from exc
     return CheckInput(step, frame, options)
 
 
@@ -91,7 +93,7 @@ class GuardServicer(gateway_pb2_grpc.GuardServicer):
     ) -> gateway_pb2.ResetSessionResponse:
         tenant = self.core.authenticate(_authorization(context))
         if not request.session_id:
-            raise InvalidInput("session_id is required")
+            raise InvalidInput.field("session_id", "is required")
         return gateway_pb2.ResetSessionResponse(reset=await self.core.reset(tenant, request.session_id))
 
     async def StreamSession(
@@ -109,7 +111,7 @@ class GuardServicer(gateway_pb2_grpc.GuardServicer):
                 yield response_to_proto(response)
         except GuardError as exc:
             self.core.metrics.requests.labels("grpc", "StreamSession", status_code(exc).name).observe(0.0)
-            await context.abort(status_code(exc), exc.message)
+            await abort(context, exc)
 
 
 def create_grpc_server(core: GatewayCore, address: str) -> tuple[grpc.aio.Server, int]:

@@ -24,6 +24,7 @@ class TenantRateLimiter:
             self._buckets[tenant] = (tokens, now)
             wait = (cost - tokens) / self.rate
             raise RateLimited(
-                f"tenant {tenant!r} is over its rate limit of {self.rate:g}/s; retry in {wait:.2f} s"
+                f"tenant {tenant!r} is over its rate limit of {self.rate:g}/s; retry in {wait:.2f} s",
+                retry_after_s=wait,
             )
         self._buckets[tenant] = (tokens - cost, now)

@@ -30,7 +30,7 @@ if TYPE_CHECKING:
 
 def _required(value: str, field: str) -> str:
     if not value:
-        raise InvalidInput(f"{field} is required")
+        raise InvalidInput.field(field, "is required")
     return value
 
 
@@ -41,7 +41,7 @@ class LogicServicer(logic_pb2_grpc.LogicServicer):
     async def Update(self, request: logic_pb2.UpdateRequest, context: Context) -> logic_pb2.UpdateResponse:
         tenant = _required(request.tenant, "tenant")
         if not request.HasField("step"):
-            raise InvalidInput("step is required")
+            raise InvalidInput.field("step", "is required")
         result = await self.core.update(
             tenant, step_from_proto(request.step), order=order_from_proto(request)
         )
@@ -50,13 +50,13 @@ class LogicServicer(logic_pb2_grpc.LogicServicer):
     async def Resubmit(self, request: logic_pb2.UpdateRequest, context: Context) -> logic_pb2.UpdateResponse:
         tenant = _required(request.tenant, "tenant")
         if not request.HasField("step"):
-            raise InvalidInput("step is required")
+            raise InvalidInput.field("step", "is required")
         return update_response_to_proto(await self.core.resubmit(tenant, step_from_proto(request.step)))
 
     async def Commit(self, request: logic_pb2.CommitRequest, context: Context) -> logic_pb2.CommitResponse:
         tenant, session = _required(request.tenant, "tenant"), _required(request.session_id, "session_id")
         if not request.HasField("decision"):
-            raise InvalidInput("decision is required")
+            raise InvalidInput.field("decision", "is required")
         await self.core.commit(tenant, session, request.seq, decision_from_proto(request.decision))
         return logic_pb2.CommitResponse()
 

@@ -4,7 +4,8 @@ gRPC, for a gateway that runs revision as its own deployment.
 The guarantee survives the network: when the service cannot be reached or does not answer within the
 revision's deadline (plus ``slack_ms``), the client answers the guaranteed-safe fallback itself (computed in
 process, no model), with ``fallback_reason`` ``"revision_unavailable"``. A request the service rejects as
-invalid raises :class:`InvalidInput` here too.
+invalid or too large (the request's own fault, read from the status details by the shared decoder) raises
+that error here too; it is never re-sent.
 """
 
 from __future__ import annotations
@@ -16,7 +17,8 @@ import grpc
 import grpc.aio
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
-from services.core.errors import InvalidInput
+from services.core.error_details import error_from_rpc
+from services.core.errors import InvalidInput, TooLarge
 from services.proto_gen.guardad.v1 import revision_pb2_grpc
 from services.revision.convert import revise_request_to_proto, revise_result_from_proto
 from services.revision.core import RevisionCore, RevisionRequest, RevisionResult
@@ -43,8 +45,9 @@ class GrpcRevisionClient:
         try:
             response = await self._stub.Revise(message, timeout=(deadline_ms + self.slack_ms) / 1000.0)
         except grpc.aio.AioRpcError as exc:
-            if exc.code() is grpc.StatusCode.INVALID_ARGUMENT:
-                raise InvalidInput(exc.details() or "invalid revision request") from None
+            error = error_from_rpc(exc)
+            if isinstance(error, InvalidInput | TooLarge):
+                raise error from None
             log.warning("revision service unavailable (%s): answering the fallback", exc.code().name)
             return await self._fallback(request)
         return revise_result_from_proto(response)

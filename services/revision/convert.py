@@ -13,7 +13,7 @@ from pydantic import ValidationError
 
 from services.core.domain import ALL_ACTIONS_MASK, Action, Strategy, ViolatedConstraint
 from services.core.errors import InvalidInput
-from services.core.wire import step_from_proto, step_to_proto, violated_to_proto
+from services.core.wire import invalid, step_from_proto, step_to_proto, violated_to_proto
 from services.proto_gen.guardad.v1 import revision_pb2, types_pb2
 from services.revision.core import RevisionRequest, RevisionResult
 from services.revision.fallback import decided
@@ -23,15 +23,11 @@ STRATEGIES: tuple[str, ...] = get_args(RevisionStrategy)
 RESULT_STRATEGIES: tuple[str, ...] = get_args(Strategy)
 
 
-def _problems(exc: ValidationError, where: str) -> str:
-    return "; ".join(f"{'.'.join([where, *(str(p) for p in e['loc'])])}: {e['msg']}" for e in exc.errors())
-
-
 def _action(lateral: str, longitudinal: str, where: str) -> Action:
     try:
         return Action.model_validate({"lateral": lateral, "longitudinal": longitudinal})
     except ValidationError as exc:
-        raise InvalidInput(f"invalid {where}: {_problems(exc, where)}") from None
+        raise invalid(exc, where) from None
 
 
 def _violated(message: types_pb2.ViolatedConstraint, where: str) -> ViolatedConstraint:
@@ -45,14 +41,14 @@ def _violated(message: types_pb2.ViolatedConstraint, where: str) -> ViolatedCons
     try:
         return ViolatedConstraint.model_validate(data)
     except ValidationError as exc:
-        raise InvalidInput(f"invalid {where}: {_problems(exc, where)}") from None
+        raise invalid(exc, where) from None
 
 
 def revise_request_from_proto(message: revision_pb2.ReviseRequest) -> RevisionRequest:
     if not message.HasField("step"):
-        raise InvalidInput("step is required")
+        raise InvalidInput.field("step", "is required")
     if not message.HasField("hard_allowed"):
-        raise InvalidInput("hard_allowed is required")
+        raise InvalidInput.field("hard_allowed", "is required")
     for name in ("hard_allowed", "soft_allowed"):
         if message.HasField(name) and getattr(message, name) > ALL_ACTIONS_MASK:
             raise InvalidInput(f"{name} must be a bitmask of the 20 actions, got {getattr(message, name)}")

@@ -122,15 +122,13 @@ async def test_corrupt_or_unsupported_frames_are_invalid_argument(served: Served
     assert (err.details() or "").startswith("frame 1: corrupt JPEG")
 
 
-async def test_limits_are_resource_exhausted(
-    served: Served, centernet: CenterNetDetector, bus: bytes
-) -> None:
+async def test_limits_are_out_of_range(served: Served, centernet: CenterNetDetector, bus: bytes) -> None:
     err = await _status(served.stub.DetectBatch(perception_pb2.DetectBatchRequest(frames=[_frame(bus)] * 4)))
-    assert err.code() is grpc.StatusCode.RESOURCE_EXHAUSTED
+    assert err.code() is grpc.StatusCode.OUT_OF_RANGE
     assert err.details() == "the batch has 4 frames; the limit is 3"
     async with _serve(PerceptionCore(PerceptionSettings(max_pixels=640 * 480), detector=centernet)) as small:
         err = await _status(small.stub.Detect(_frame(bus)))
-    assert err.code() is grpc.StatusCode.RESOURCE_EXHAUSTED
+    assert err.code() is grpc.StatusCode.OUT_OF_RANGE
     assert err.details() == "the image is 810x1080 = 874800 pixels; the limit is 307200"
 
 

@@ -26,7 +26,7 @@ class DetectRequest(_message.Message):
     IMAGE_FIELD_NUMBER: _builtins.int
     image: _builtins.bytes
     """The encoded frame: JPEG or PNG (anything else, or corrupt data, is INVALID_ARGUMENT with the reason;
-    over the server's byte or pixel limits, RESOURCE_EXHAUSTED).
+    over the server's byte or pixel limits, OUT_OF_RANGE; every error carries google.rpc ErrorInfo details).
     """
     def __init__(
         self,
@@ -152,7 +152,7 @@ class DetectBatchRequest(_message.Message):
     FRAMES_FIELD_NUMBER: _builtins.int
     @_builtins.property
     def frames(self) -> _containers.RepeatedCompositeFieldContainer[Global___DetectRequest]:
-        """At most the server's batch limit (RESOURCE_EXHAUSTED beyond)."""
+        """At most the server's batch limit (OUT_OF_RANGE beyond)."""
 
     def __init__(
         self,
