@@ -484,10 +484,11 @@ def clearing(kin: EgoKinematics, rel: Relative, body: Body, ego_body: Body) -> b
     """Whether the entity will be out of the ego's way by the end of the horizon on its motion: wholly behind
     the ego, or moved off sideways, away from the ego's line, beyond the lateral margin of still bodies. The
     ego is taken at its shortest travel (the "stop" action), so an entity counts as behind only when it passes
-    the ego however hard the ego brakes."""
+    the ego however hard the ego brakes. A vehicle behind that is faster than the ego is coming up on it (in its
+    lane, or in the lane it may change into), so being behind does not put it out of the way."""
     h = kin.horizon_s
     s_end = rel.s + rel.vs * h - kin.dist[3][-1]
-    if s_end < -(body.half_length + ego_body.half_length):
+    if s_end < -(body.half_length + ego_body.half_length) and (rel.s > 0.0 or rel.vs <= kin.speed):
         return True
     d_end = rel.d + rel.vd * h
     limit = kin.lateral_still + body.half_width + ego_body.half_width

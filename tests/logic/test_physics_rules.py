@@ -312,6 +312,35 @@ def test_a_lane_change_is_a_way_out_of_a_closing_lead_where_a_lane_is_seen() -> 
     assert not {"escape_left", "escape_right"} & _cue_names(near, 0)
 
 
+def _change_step(seq: int, entities: list[dict[str, object]]) -> Step:
+    return Step.model_validate(
+        {
+            "session_id": "s",
+            "seq": seq,
+            "timestamp": float(seq),
+            "action": {"lateral": "change_lane_left", "longitudinal": "keep"},
+            "entities": entities,
+            "ego": {"speed": 30.0},
+        }
+    )
+
+
+def test_a_lane_change_ban_holds_while_the_lane_is_unsafe_and_a_step_after_its_car_vanishes() -> None:
+    # Ego 30 m/s; in the left lane a car 10 m behind at 34 m/s: changing lane now would put it inside the RSS
+    # distance of a faster car closing from behind.
+    closing = {"id": "b", "class": "car", "position": [-15.0, 4.0], "velocity": [4.0, 0.0]}
+    first = LOGIC.assess(_change_step(0, [closing]), [])
+    assert "no_lane_change_left" in {v.constraint for v in first.violated}
+    # It has passed and is 60 m ahead, pulling away: the lane is safe again, and the ban does not persist.
+    passed = {**closing, "position": [65.0, 4.0]}
+    after = LOGIC.assess(_change_step(1, [passed]), [first.record])
+    assert "no_lane_change_left" not in {v.constraint for v in after.violated}
+    assert not after.violation
+    # The same car dropping out of view instead (a missed detection) still holds the ban for a step.
+    missed = LOGIC.assess(_change_step(1, []), [first.record])
+    assert "no_lane_change_left" in {v.constraint for v in missed.violated}
+
+
 def test_a_standing_track_stands_until_it_clearly_moves() -> None:
     # A car parked in the next lane, standing at the first step; at the second its velocity estimate says
     # 0.7 m/s towards the ego's lane (noise): still standing (static_release_mps 0.8). First seen at 0.7 m/s,

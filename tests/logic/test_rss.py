@@ -137,6 +137,10 @@ def test_clearing_means_out_of_the_way_by_the_end_of_the_horizon() -> None:
     # A slow car in the next lane is passed: behind the ego's rear even if the ego brakes at "stop" (22 m in 1 s).
     assert rss.clearing(fast, rss.Relative(3.0, 3.5, 10.0, 0.0), CAR, CAR)
     assert not rss.clearing(fast, rss.Relative(3.0, 3.5, 15.0, 0.0), CAR, CAR)  # ends 4 m back: overlapping
+    # Behind in the next lane: falling back at 20 m/s it is out of the way; coming up at 29 m/s it is not,
+    # though it still ends behind (-15 + 29 - 22 = -8 m): a missed detection of it is still a car closing in.
+    assert rss.clearing(fast, rss.Relative(-15.0, 3.5, 20.0, 0.0), CAR, CAR)
+    assert not rss.clearing(fast, rss.Relative(-15.0, 3.5, 29.0, 0.0), CAR, CAR)
 
 
 def test_a_conflict_point_asks_no_room_to_hold_the_speed() -> None:
