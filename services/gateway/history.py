@@ -14,7 +14,8 @@ Redis layout (the same hash tag as the logic's window, so one session lives on o
     {prefix}{tenant}:inspector:sessions            sorted set of session ids scored by last write (unix s)
 
 One Lua script writes a session's three keys and publishes the entry (atomic, one round trip); a second call
-updates the tenant's index (another slot in a Cluster).
+updates the tenant's index (another slot in a Cluster). On a Cluster the events channel is a classic pub/sub
+channel, which every node forwards to its subscribers, so a watcher may listen on any node.
 """
 
 from __future__ import annotations
@@ -32,16 +33,15 @@ from dataclasses import dataclass, field
 from typing import Any, NoReturn
 
 from pydantic import BaseModel, ConfigDict, Field
-from redis.asyncio import BlockingConnectionPool, Redis
 from redis.asyncio.client import PubSub
-from redis.asyncio.retry import Retry
-from redis.backoff import NoBackoff
+from redis.exceptions import NoScriptError
 
 from services.core.domain import Decision, Entity, Step
 from services.core.errors import InvalidInput, NotReady
 from services.logic.store.base import SessionKey
 from services.logic.store.redis import REDIS_UNAVAILABLE
 from services.logic.store.resp import LuaScript, PipelinedRedis, ScriptCall
+from services.logic.store.topology import RedisClient, RedisTopology, connect_redis
 from services.perception.scene import ObservedLight
 
 log = logging.getLogger("guardad.inspector")
@@ -389,7 +389,7 @@ class RedisDecisionHistory(DecisionHistory):
 
     def __init__(
         self,
-        client: Redis,
+        client: RedisClient,
         limits: HistoryLimits | None = None,
         *,
         prefix: str = "guardad:",
@@ -417,16 +417,24 @@ class RedisDecisionHistory(DecisionHistory):
         prefix: str = "guardad:",
         timeout_s: float = 0.5,
     ) -> RedisDecisionHistory:
-        pool = BlockingConnectionPool.from_url(
-            url,
-            max_connections=32,
-            timeout=timeout_s,
-            socket_timeout=timeout_s,
-            socket_connect_timeout=timeout_s,
-            retry=Retry(NoBackoff(), 0),
-        )
-        fast = PipelinedRedis.from_url(url, timeout_s=timeout_s)
-        return cls(Redis.from_pool(pool), limits, prefix=prefix, fast=fast)
+        """A history on the standalone Redis at ``url``; see :meth:`from_topology`."""
+        return cls.from_topology(RedisTopology(url), limits, prefix=prefix, timeout_s=timeout_s)
+
+    @classmethod
+    def from_topology(
+        cls,
+        topology: RedisTopology,
+        limits: HistoryLimits | None = None,
+        *,
+        prefix: str = "guardad:",
+        timeout_s: float = 0.5,
+    ) -> RedisDecisionHistory:
+        """A history with its own connections, each call bounded by ``timeout_s``, never retried."""
+        client = connect_redis(topology, timeout_s=timeout_s, max_connections=32)
+        fast = None
+        if topology.mode == "standalone":
+            fast = PipelinedRedis.from_url(topology.url, timeout_s=timeout_s)
+        return cls(client, limits, prefix=prefix, fast=fast)
 
     def key(self, tenant: str, session: str, part: str) -> str:
         return f"{self._prefix}{SessionKey(tenant, session).hash_tag}:inspector:{part}"
@@ -499,9 +507,21 @@ class RedisDecisionHistory(DecisionHistory):
         """Each script call in one round trip; an error reply comes back in its call's place."""
         if self._fast is not None:
             return await self._fast.run_scripts(commands)
-        pipe = self._client.pipeline(transaction=False)
+        replies = await self._pipeline(commands)
+        # A cluster pipeline does not load scripts as a plain one does: a node that never ran one (or
+        # restarted, or was promoted) answers NOSCRIPT, which means it ran nothing, so load and run those again.
+        missing = [i for i, reply in enumerate(replies) if isinstance(reply, NoScriptError)]
+        if missing:
+            for source in {commands[i][0].source for i in missing}:
+                await self._client.script_load(source)
+            for i, reply in zip(missing, await self._pipeline([commands[i] for i in missing]), strict=True):
+                replies[i] = reply
+        return replies
+
+    async def _pipeline(self, commands: list[ScriptCall]) -> list[Any]:
+        pipe: Any = self._client.pipeline(transaction=False)  # a Pipeline or a ClusterPipeline
         for script, keys, args in commands:
-            # With a pipeline as the client this only queues EVALSHA (scripts are loaded on execute).
+            # With a pipeline as the client this only queues EVALSHA (a plain pipeline loads scripts on execute).
             await self._registered[script.source](keys=[str(k) for k in keys], args=args, client=pipe)
         replies: list[Any] = await pipe.execute(raise_on_error=False)
         return replies

@@ -33,6 +33,7 @@ from services.gateway.schema import CheckResponse
 from services.gateway.settings import GatewaySettings
 from services.logic.settings import LogicSettings
 from services.logic.store.base import SessionKey
+from services.logic.store.topology import RedisTopology
 from services.perception import PerceptionResult
 
 log = logging.getLogger("guardad.inspector")
@@ -106,8 +107,10 @@ class Inspector:
         )
         history: DecisionHistory
         if kind == "redis" or (kind == "auto" and logic.store == "redis"):
-            history = RedisDecisionHistory.from_url(
-                settings.history_redis_url or logic.redis_url,
+            # A URL of its own is a separate standalone Redis; else the logic's, whatever its topology.
+            topology = RedisTopology(settings.history_redis_url) if settings.history_redis_url else None
+            history = RedisDecisionHistory.from_topology(
+                topology or logic.redis_topology,
                 limits,
                 prefix=settings.history_redis_prefix or logic.redis_prefix,
                 timeout_s=settings.history_redis_timeout_s,

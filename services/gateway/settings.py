@@ -58,7 +58,8 @@ class GatewaySettings(BaseSettings):
     for the inspector to see every replica's decisions) or 'off' (no inspector)."""
 
     history_redis_url: str = ""
-    """Redis for the inspector's history; empty: the logic's GUARDAD_LOGIC_REDIS_URL."""
+    """A standalone Redis of its own for the inspector's history; empty: the logic's Redis
+    (GUARDAD_LOGIC_REDIS_URL, or the cluster or sentinels that GUARDAD_LOGIC_REDIS_MODE selects)."""
 
     history_redis_prefix: str = ""
     """Key prefix of the inspector's Redis keys; empty: the logic's GUARDAD_LOGIC_REDIS_PREFIX."""

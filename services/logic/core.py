@@ -143,8 +143,8 @@ def _digest(step_json: str) -> str:
 
 def make_store(settings: LogicSettings) -> WindowStore:
     if settings.store == "redis":
-        return RedisWindowStore.from_url(
-            settings.redis_url,
+        return RedisWindowStore.from_topology(
+            settings.redis_topology,
             prefix=settings.redis_prefix,
             timeout_s=settings.redis_timeout_s,
             max_connections=settings.redis_max_connections,

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import Field
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic import Field, SecretStr, ValidationInfo, field_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+from services.logic.store.topology import RedisMode, RedisTopology
 
 DEFAULT_RULES = Path(__file__).parent / "rulesets" / "default.mln"
 
@@ -192,7 +194,27 @@ class LogicSettings(BaseSettings):
     """Where session windows live: 'memory' (one process, the embedded default) or 'redis' (shared)."""
 
     redis_url: str = "redis://127.0.0.1:6379/0"
-    """Redis server for the 'redis' store."""
+    """Redis server for the 'redis' store (and, by default, the gateway's inspector history). In cluster and
+    sentinel mode only its scheme (rediss:// for TLS), credentials, database and TLS query options are used."""
+
+    redis_cluster_nodes: Annotated[tuple[str, ...], NoDecode] = ()
+    """Cluster mode: seed nodes, 'host:port,host:port' (some of the nodes are enough; the rest are discovered)."""
+
+    redis_sentinels: Annotated[tuple[str, ...], NoDecode] = ()
+    """Sentinel mode: the sentinels, 'host:port,host:port' (port 26379 when left out)."""
+
+    redis_sentinel_service: str = ""
+    """Sentinel mode: the name the sentinels monitor the master under (`sentinel monitor <name> ...`)."""
+
+    redis_sentinel_password: SecretStr | None = None
+    """Sentinel mode: the sentinels' own password (their requirepass), if they have one; the master's
+    credentials come from GUARDAD_LOGIC_REDIS_URL."""
+
+    # After the fields it combines: its validator sees them (and names the setting to fix).
+    redis_mode: RedisMode = Field(default="standalone", validate_default=True)
+    """How Redis is deployed: 'standalone' (the server at GUARDAD_LOGIC_REDIS_URL), 'cluster' (Redis Cluster,
+    from GUARDAD_LOGIC_REDIS_CLUSTER_NODES) or 'sentinel' (the master Sentinel reports for
+    GUARDAD_LOGIC_REDIS_SENTINEL_SERVICE). Used for the window store and the inspector history alike."""
 
     redis_prefix: str = "guardad:"
     """Key prefix; keys are <prefix>{tenant:session}:window (a Redis Cluster hash tag per session)."""
@@ -219,6 +241,60 @@ class LogicSettings(BaseSettings):
     tracker_max_missed_steps: int = Field(default=3, ge=0)
     """Steps a vanished track stays recoverable (and counts as recently seen)."""
 
+    @field_validator("redis_cluster_nodes", "redis_sentinels", mode="before")
+    @classmethod
+    def _split_addresses(cls, value: object) -> object:
+        if isinstance(value, str):
+            return tuple(part.strip() for part in value.split(",") if part.strip())
+        return value
+
+    @field_validator("redis_mode")
+    @classmethod
+    def _check_redis_topology(cls, mode: RedisMode, info: ValidationInfo) -> RedisMode:
+        # A field validator, not a model one, so the error shows only the mode, never the URL or password.
+        data = info.data
+        fields = ("redis_url", "redis_cluster_nodes", "redis_sentinels", "redis_sentinel_service")
+        if all(f in data for f in fields):  # else a field's own error is reported
+            _topology(
+                mode,
+                data["redis_url"],
+                data["redis_cluster_nodes"],
+                data["redis_sentinels"],
+                data["redis_sentinel_service"],
+                data.get("redis_sentinel_password"),
+            )
+        return mode
+
+    @property
+    def redis_topology(self) -> RedisTopology:
+        """The Redis the settings describe (mode, servers, credentials)."""
+        return _topology(
+            self.redis_mode,
+            self.redis_url,
+            self.redis_cluster_nodes,
+            self.redis_sentinels,
+            self.redis_sentinel_service,
+            self.redis_sentinel_password,
+        )
+
     @property
     def window_length(self) -> int:
         return max(self.order, self.max_order, self.observations)
+
+
+def _topology(
+    mode: RedisMode,
+    url: str,
+    cluster_nodes: tuple[str, ...],
+    sentinels: tuple[str, ...],
+    sentinel_service: str,
+    sentinel_password: SecretStr | None,
+) -> RedisTopology:
+    return RedisTopology(
+        url=url,
+        mode=mode,
+        cluster_nodes=cluster_nodes,
+        sentinels=sentinels,
+        sentinel_service=sentinel_service,
+        sentinel_password=sentinel_password.get_secret_value() if sentinel_password else "",
+    )

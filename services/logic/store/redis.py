@@ -1,13 +1,13 @@
 """Redis window store: shared by every replica; one session lives on one Redis Cluster slot.
 
-A plain ``redis://`` URL is served by the project's pipelined client (:mod:`.resp`: one connection, no
-pool; a measured fifth of a decision's CPU went to redis-py's layers); any other client (TLS, Sentinel,
-Cluster, or one passed in) goes through redis-py.
+A standalone server at a plain ``redis://`` URL is served by the project's pipelined client (:mod:`.resp`:
+one connection, no pool; a measured fifth of a decision's CPU went to redis-py's layers); a TLS URL, a
+Cluster, a Sentinel-managed master (:mod:`.topology`) or a client passed in go through redis-py.
 
 Key layout: ``{prefix}{tenant:session}:window``, a sorted set whose members are packed steps scored by seq.
 The braces are a Cluster hash tag (tenant and session are escaped so the tag is unambiguous). A step is one
 member, so it is written and read whole; the window's newest member is the last seq ever accepted (trimming
-drops the oldest only), so a single key per session is enough.
+drops the oldest only), so a single key per session is enough, and every script touches that one key.
 """
 
 from __future__ import annotations
@@ -16,10 +16,8 @@ import struct
 from typing import Any, NoReturn
 
 from redis import exceptions as rx
-from redis.asyncio import BlockingConnectionPool, Redis
+from redis.asyncio import Redis
 from redis.asyncio.cluster import RedisCluster
-from redis.asyncio.retry import Retry
-from redis.backoff import NoBackoff
 
 from services.core.errors import InvalidInput, NotReady
 from services.logic.store.base import (
@@ -31,13 +29,16 @@ from services.logic.store.base import (
     check_append_args,
 )
 from services.logic.store.resp import LuaScript, PipelinedRedis, RespError, RespUnavailable
+from services.logic.store.topology import RedisTopology, connect_redis
 
 # Errors that mean "Redis cannot serve now" (the caller degrades). Anything else (a WRONGTYPE key, a script
 # error) is a bug and propagates as is.
 REDIS_UNAVAILABLE: tuple[type[BaseException], ...] = (
     rx.ConnectionError,  # refused, reset, pool exhausted, LOADING, max clients
     rx.TimeoutError,
-    rx.ClusterError,
+    rx.ClusterError,  # CLUSTERDOWN, MASTERDOWN, redirections exhausted
+    rx.RedisClusterUnreachableError,  # no node of the cluster answers
+    rx.SlotNotCoveredError,  # the slot's master is gone and no replica took over yet
     rx.ReadOnlyError,  # a replica promoted away from us mid-failover
     rx.OutOfMemoryError,
     rx.TryAgainError,
@@ -146,24 +147,41 @@ class RedisWindowStore(WindowStore):
         connect_timeout_s: float | None = None,
         max_connections: int = 64,
     ) -> RedisWindowStore:
+        """A store on the standalone Redis at ``url``; see :meth:`from_topology`."""
+        return cls.from_topology(
+            RedisTopology(url),
+            prefix=prefix,
+            timeout_s=timeout_s,
+            connect_timeout_s=connect_timeout_s,
+            max_connections=max_connections,
+        )
+
+    @classmethod
+    def from_topology(
+        cls,
+        topology: RedisTopology,
+        *,
+        prefix: str = "guardad:",
+        timeout_s: float = 0.05,
+        connect_timeout_s: float | None = None,
+        max_connections: int = 64,
+    ) -> RedisWindowStore:
         """A store with its own connection(s). ``timeout_s`` bounds each call (and, with redis-py, the wait for
         a pooled connection); ``connect_timeout_s`` (default: ``timeout_s``) bounds opening a connection.
-        ``max_connections`` sizes redis-py's pool (URLs other than plain ``redis://``)."""
-        pipelined = PipelinedRedis.from_url(url, timeout_s=timeout_s, connect_timeout_s=connect_timeout_s)
-        if pipelined is not None:
-            return cls(pipelined, prefix=prefix)
-        pool = BlockingConnectionPool.from_url(
-            url,
+        ``max_connections`` sizes redis-py's pool (per node in a cluster; unused by the pipelined client)."""
+        if topology.mode == "standalone":
+            pipelined = PipelinedRedis.from_url(
+                topology.url, timeout_s=timeout_s, connect_timeout_s=connect_timeout_s
+            )
+            if pipelined is not None:
+                return cls(pipelined, prefix=prefix)
+        client = connect_redis(
+            topology,
+            timeout_s=timeout_s,
+            connect_timeout_s=connect_timeout_s,
             max_connections=max_connections,
-            timeout=timeout_s,
-            socket_timeout=timeout_s,
-            socket_connect_timeout=connect_timeout_s if connect_timeout_s is not None else timeout_s,
-            # No retries, explicitly (a plain Redis() retries 10 times with backoff up to 1 s): a retry would
-            # stretch a failure far past the timeout and could run an append twice. The pool still replaces
-            # dead connections before handing them out.
-            retry=Retry(NoBackoff(), 0),
         )
-        return cls(Redis.from_pool(pool), prefix=prefix)
+        return cls(client, prefix=prefix)
 
     def redis_key(self, key: SessionKey) -> str:
         """The Redis key holding ``key``'s window."""
