@@ -1,0 +1,33 @@
+"""Session-wide Redis topologies (tests/redis_server.py), started once for every test that asks for them and
+stopped at the end of the session; skipped only when no redis-server can be installed."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import pytest
+
+from tests.redis_server import RedisClusterServers, RedisSentinelServers, redis_server_binary
+
+
+def _require_redis_server() -> None:
+    try:
+        redis_server_binary()
+    except RuntimeError as exc:
+        pytest.skip(f"no redis-server for the topology tests: {exc}")
+
+
+@pytest.fixture(scope="session")
+def redis_cluster() -> Iterator[RedisClusterServers]:
+    """A Redis Cluster, 3 masters + 3 replicas, on free loopback ports."""
+    _require_redis_server()
+    with RedisClusterServers() as cluster:
+        yield cluster
+
+
+@pytest.fixture(scope="session")
+def redis_sentinel() -> Iterator[RedisSentinelServers]:
+    """A master, 2 replicas and 3 sentinels, on free loopback ports."""
+    _require_redis_server()
+    with RedisSentinelServers() as sentinel:
+        yield sentinel
