@@ -25,6 +25,13 @@ from tests.deploy.helpers import (
 )
 
 EXPECTED = {*GUARDAD_SERVICES, "redis", "prometheus", "grafana"}
+# Profile `cluster`: a 6-node Redis Cluster, the one-shot container forming it, and logic + gateway on it.
+CLUSTER_NODES = {f"redis-node-{i}" for i in range(1, 7)}
+CLUSTER_GUARD = {
+    "logic-cluster": "logic",
+    "gateway-cluster": "gateway",
+}  # service -> the GuardAD part it runs
+CLUSTER_PROFILE = {*CLUSTER_NODES, "redis-cluster-init", *CLUSTER_GUARD}
 CONDITIONS = {"service_started", "service_healthy", "service_completed_successfully"}
 
 
@@ -43,7 +50,9 @@ def healthcheck_url(service: dict[str, Any]) -> str | None:
 
 
 def test_the_topology(services: dict[str, dict[str, Any]]) -> None:
-    assert set(services) == EXPECTED
+    assert {name for name, s in services.items() if not s.get("profiles")} == EXPECTED
+    assert {name for name, s in services.items() if s.get("profiles")} == CLUSTER_PROFILE
+    assert all(services[name]["profiles"] == ["cluster"] for name in CLUSTER_PROFILE)
 
 
 def test_every_service_has_an_image_and_a_healthcheck(services: dict[str, dict[str, Any]]) -> None:
@@ -54,14 +63,15 @@ def test_every_service_has_an_image_and_a_healthcheck(services: dict[str, dict[s
 
 
 def test_guardad_services_share_the_image_and_serve_their_part(services: dict[str, dict[str, Any]]) -> None:
-    images = {services[name]["image"] for name in GUARDAD_SERVICES}
+    parts = {**{name: name for name in GUARDAD_SERVICES}, **CLUSTER_GUARD}
+    images = {services[name]["image"] for name in parts}
     assert len(images) == 1, images
-    for name in GUARDAD_SERVICES:
+    for name, part in parts.items():
         service = services[name]
         build = service["build"]
         context = ROOT / build.get("context", ".")
         assert (context / build.get("dockerfile", "Dockerfile")).is_file()
-        assert service["command"] == ["serve", name]
+        assert service["command"] == ["serve", part]
 
 
 def test_redis_has_no_persistence(services: dict[str, dict[str, Any]]) -> None:
@@ -147,6 +157,70 @@ def test_logic_uses_the_compose_redis(services: dict[str, dict[str, Any]]) -> No
     assert env["GUARDAD_LOGIC_STORE"] == "redis"
     match = re.fullmatch(r"redis://([^:/]+):(\d+)/\d+", env["GUARDAD_LOGIC_REDIS_URL"])
     assert match and match.group(1) == "redis" and match.group(2) == "6379"
+
+
+def test_cluster_nodes_are_cluster_enabled_without_persistence(services: dict[str, dict[str, Any]]) -> None:
+    for name in CLUSTER_NODES:
+        node = services[name]
+        assert node["image"].split(":")[0] == "redis"
+        command = [str(c) for c in node["command"]]
+        assert command[command.index("--cluster-enabled") + 1] == "yes"
+        assert command[command.index("--save") + 1] == ""
+        assert command[command.index("--appendonly") + 1] == "no"
+        assert not node.get("volumes") and not node.get("ports"), f"{name} should stay internal"
+
+
+def test_the_cluster_is_formed_once_before_the_guard_uses_it(services: dict[str, dict[str, Any]]) -> None:
+    init = services["redis-cluster-init"]
+    assert init["restart"] == "no"
+    assert {n: d["condition"] for n, d in init["depends_on"].items()} == dict.fromkeys(
+        CLUSTER_NODES, "service_healthy"
+    )
+    (script,) = init["command"]
+    assert "--cluster create" in script and "--cluster-replicas 1" in script
+    assert "getent hosts redis-node-$$n" in script and "for n in 1 2 3 4 5 6" in script  # all six nodes
+    # Compose turns $$ into $; the script must then be valid shell.
+    sh = shutil.which("sh")
+    if sh:
+        checked = subprocess.run([sh, "-n", "-c", script.replace("$$", "$")], capture_output=True, text=True)
+        assert checked.returncode == 0, checked.stderr
+    logic = services["logic-cluster"]["depends_on"]
+    assert logic == {"redis-cluster-init": {"condition": "service_completed_successfully"}}
+    gateway = services["gateway-cluster"]["depends_on"]
+    assert {n: d["condition"] for n, d in gateway.items()} == dict.fromkeys(
+        ("perception", "logic-cluster", "revision"), "service_healthy"
+    )
+
+
+@pytest.mark.parametrize("name", sorted(CLUSTER_GUARD))
+def test_the_cluster_guard_runs_in_cluster_mode(
+    services: dict[str, dict[str, Any]], name: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    part = CLUSTER_GUARD[name]
+    env = compose_env(services[name])
+    assert not {k for k in env if k.startswith("GUARDAD_")} - known_env(part)
+    validate_env(part, {k: resolve_defaults(v) for k, v in env.items()}, monkeypatch)  # the topology too
+    assert env["GUARDAD_LOGIC_REDIS_MODE"] == "cluster"
+    seeds = env["GUARDAD_LOGIC_REDIS_CLUSTER_NODES"].split(",")
+    assert seeds and all(s.rsplit(":", 1)[0] in CLUSTER_NODES and s.endswith(":6379") for s in seeds)
+    url = healthcheck_url(services[name])
+    assert (
+        url
+        and url.endswith("/health/ready")
+        and url.rsplit("/health", 1)[0].endswith(f":{env['GUARDAD_PORT']}")
+    )
+    if part == "logic":
+        assert env["GUARDAD_LOGIC_STORE"] == "redis"
+    else:
+        assert (
+            env["GUARDAD_GATEWAY_HISTORY_STORE"] == "redis" and "GUARDAD_GATEWAY_HISTORY_REDIS_URL" not in env
+        )
+        assert split_target(env["GUARDAD_GATEWAY_LOGIC_TARGET"]) == ("logic-cluster", 50051)
+        for var in ("GUARDAD_GATEWAY_PERCEPTION_TARGET", "GUARDAD_GATEWAY_REVISION_TARGET"):
+            assert env[var] == compose_env(services["gateway"])[var]  # shared with the standalone stack
+        assert resolve_defaults(env["GUARDAD_GATEWAY_AUTH_DISABLED"]) == "false"
+        published = {str(p).split(":", 1)[0] for p in services[name]["ports"]}
+        assert not published & {str(p).split(":", 1)[0] for p in services["gateway"]["ports"]}
 
 
 def test_mounted_files_exist(services: dict[str, dict[str, Any]]) -> None:
