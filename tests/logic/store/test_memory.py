@@ -206,6 +206,9 @@ async def test_concurrent_writers_on_one_session(store: WindowStore) -> None:
 
     seqs = list(payloads)
     random.Random(1).shuffle(seqs)
+    # Open a pooled client's connections first (a Sentinel one asks the sentinels for the master on each):
+    # writers that each waited for a connection of their own could run one after another and never race.
+    await asyncio.gather(*(store.read(KEY) for _ in seqs))
     await asyncio.gather(*(writer(seq) for seq in seqs))
 
     assert len(outcomes) == 50
