@@ -82,6 +82,9 @@ spec:
               port: http
             periodSeconds: 2
             failureThreshold: 30
+          # Ready = this process can answer steps (the logic (in process, or the logic service) and perception loaded). Redis being down is no reason to
+          # leave the Service: steps are then answered degraded. Dependencies are /health/deps and the
+          # guardad_dependency_up metric (alert GuardADDependencyDown), never a probe.
           readinessProbe:
             httpGet:
               path: /health/ready

@@ -4,6 +4,10 @@ global:
   scrape_interval: 5s
   evaluation_interval: 15s
 
+# Alerts (dependency down, degraded answers); docker-compose mounts deploy/prometheus/alerts.yml here.
+rule_files:
+  - /etc/prometheus/alerts.yml
+
 scrape_configs:
   - job_name: guardad-gateway
     metrics_path: /metrics

@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 from collections.abc import Awaitable, Callable
 from http import HTTPStatus
-from typing import Any
+from typing import Any, Literal
 
 from fastapi import FastAPI, Request, Response
 from fastapi.exceptions import RequestValidationError
@@ -18,6 +18,7 @@ from starlette.exceptions import HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from services.core.errors import GuardError, NotReady, RateLimited, error_name
+from services.core.health import DependencyCheck
 
 
 class FieldError(BaseModel):
@@ -59,11 +60,16 @@ METRICS_RESPONSES: dict[int | str, dict[str, Any]] = {
 }
 
 
-def add_metrics_route(app: FastAPI, registry: CollectorRegistry) -> None:
-    """``GET /metrics``: the service's Prometheus registry, in the text exposition format."""
+def add_metrics_route(
+    app: FastAPI, registry: CollectorRegistry, refresh: Callable[[], Awaitable[None]] | None = None
+) -> None:
+    """``GET /metrics``: the service's Prometheus registry, in the text exposition format; ``refresh`` runs
+    first (the dependency gauge is checked at scrape time, not by a background task)."""
 
     @app.get("/metrics", response_class=Response, responses=METRICS_RESPONSES)
     async def metrics() -> Response:
+        if refresh is not None:
+            await refresh()
         return Response(generate_latest(registry), media_type=CONTENT_TYPE_LATEST)
 
 
@@ -157,8 +163,31 @@ def install_error_handlers(app: FastAPI) -> None:
     app.openapi = _openapi_without_422(app)  # type: ignore[method-assign]
 
 
-def add_health_routes(app: FastAPI, ready: Callable[[], Awaitable[bool]], not_ready: str) -> None:
-    """``/health/live`` (the process answers) and ``/health/ready`` (503 with ``not_ready`` until ready)."""
+class DependencyHealth(BaseModel):
+    """The dependencies of this process and whether each answered now. A dependency that is down does not
+    make the process unready: its answers are then degraded (see /health/ready)."""
+
+    status: Literal["ok", "degraded"]
+    """'degraded' when any dependency is down."""
+    dependencies: dict[str, bool]
+    """Each dependency (redis, logic, revision, perception) and whether it is up."""
+
+
+def add_health_routes(
+    app: FastAPI,
+    ready: Callable[[], Awaitable[bool]],
+    not_ready: str,
+    dependencies: DependencyCheck | None = None,
+) -> None:
+    """``/health/live`` (the process answers), ``/health/ready`` (503 with ``not_ready`` until this process
+    can answer steps) and, with ``dependencies``, ``/health/deps`` (always 200: the dependencies' states)."""
+
+    if dependencies is not None:
+
+        @app.get("/health/deps")
+        async def health_deps() -> DependencyHealth:
+            states = dict(await dependencies())
+            return DependencyHealth(status="ok" if all(states.values()) else "degraded", dependencies=states)
 
     @app.get("/health/live")
     async def live() -> dict[str, str]:

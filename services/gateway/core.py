@@ -135,12 +135,22 @@ class GatewayCore:
         return reset
 
     async def ready(self) -> bool:
-        """Ready when the session store answers and every configured part is ready."""
+        """Ready when this process can answer a step: the logic (its rules loaded here, or the remote logic
+        service reachable) and perception, if configured, are ready. The session store is not needed (without
+        it the answers are degraded) nor is revision (without it a revision falls back to the safe action):
+        those are :meth:`dependencies`, so a Redis blip does not take every replica out of the load balancer."""
         if not await self.logic.ready():
             return False
-        if self.revision is not None and not await self.revision.ready():
-            return False
         return self.perception is None or await self.perception.ready()
+
+    async def dependencies(self) -> dict[str, bool]:
+        """Each dependency of this process (the Redis of the windows, remote parts) and whether it is up."""
+        states = await self.logic.dependencies()
+        if self.revision is not None:
+            states |= await self.revision.dependencies()
+        if self.perception is not None:
+            states |= await self.perception.dependencies()
+        return states
 
     async def close(self) -> None:
         if self.inspector is not None:

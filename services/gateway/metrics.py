@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from prometheus_client import CollectorRegistry, Counter, Histogram
 
+from services.core.health import dependency_up_gauge
+
 _LATENCY_BUCKETS = (0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0)
 
 
@@ -47,6 +49,7 @@ class GatewayMetrics:
         self.errors = Counter(
             "guardad_errors", "Requests that failed, by error class.", ["error"], registry=reg
         )
+        self.dependency_up = dependency_up_gauge(reg)
         self.inspector_failures = Counter(
             "guardad_inspector_failures",
             "Decisions the inspector could not record (error, queue_full); the checks were answered.",

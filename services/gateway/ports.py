@@ -21,6 +21,8 @@ class LogicPort(Protocol):
 
     async def ready(self) -> bool: ...
 
+    async def dependencies(self) -> dict[str, bool]: ...
+
     async def close(self) -> None: ...
 
 
@@ -29,6 +31,8 @@ class RevisionPort(Protocol):
 
     async def ready(self) -> bool: ...
 
+    async def dependencies(self) -> dict[str, bool]: ...
+
     async def close(self) -> None: ...
 
 
@@ -36,6 +40,8 @@ class PerceptionPort(Protocol):
     async def detect(self, image_bytes: bytes) -> PerceptionResult: ...
 
     async def ready(self) -> bool: ...
+
+    async def dependencies(self) -> dict[str, bool]: ...
 
     async def close(self) -> None: ...
 
@@ -51,6 +57,9 @@ class LocalPerception:
 
     async def ready(self) -> bool:
         return self.core.ready
+
+    async def dependencies(self) -> dict[str, bool]:
+        return {}
 
     async def close(self) -> None:
         await self.core.close()

@@ -8,6 +8,7 @@ from typing import Annotated
 from fastapi import FastAPI, Header, Path, Response
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from services.core.health import DependencyCheck
 from services.core.rest import (
     BodySizeLimit,
     add_health_routes,
@@ -42,9 +43,11 @@ def create_app(settings: ServerSettings, core: GatewayCore) -> FastAPI:
         description="Safety guard for autonomous-driving MLLMs: a step in, a safe action out.",
     )
     install_error_handlers(app)
-    add_health_routes(app, core.ready, "a part of the guard is not ready (session store, model or service)")
-
-    add_metrics_route(app, core.metrics.registry)
+    dependencies = DependencyCheck(core.dependencies, core.metrics.dependency_up)
+    add_health_routes(
+        app, core.ready, "a part of the guard is not ready (the model, or the logic service)", dependencies
+    )
+    add_metrics_route(app, core.metrics.registry, dependencies.refresh)
 
     @app.post("/v1/guard/check", response_model=CheckResponse, responses=CHECK_ERRORS)
     async def check(request: CheckRequest, authorization: Authorization = None) -> Response:

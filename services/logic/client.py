@@ -114,5 +114,9 @@ class GrpcLogicClient:
             return False
         return bool(response.status == health_pb2.HealthCheckResponse.SERVING)
 
+    async def dependencies(self) -> dict[str, bool]:
+        """The logic service (its own /health/deps says how its store is)."""
+        return {"logic": await self.ready()}
+
     async def close(self) -> None:
         await self._channel.close()

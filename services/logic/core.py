@@ -340,7 +340,13 @@ class LogicCore:
         return out
 
     async def ready(self) -> bool:
-        return await self.store.ping()
+        """Always ready once built (its rules are loaded): without the store it still answers, degraded."""
+        return True
+
+    async def dependencies(self) -> dict[str, bool]:
+        """The window store's backend and whether it answers now (none for the in-memory store)."""
+        name = self.store.dependency
+        return {} if name is None else {name: await self.store.ping()}
 
     async def close(self) -> None:
         await self.store.close()

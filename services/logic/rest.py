@@ -9,6 +9,7 @@ from pydantic import BaseModel
 
 from services.core.domain import Decision, Step
 from services.core.errors import InvalidInput
+from services.core.health import DependencyCheck, dependency_up_gauge
 from services.core.rest import BodySizeLimit, add_health_routes, add_metrics_route, install_error_handlers
 from services.core.settings import ServerSettings
 from services.logic.convert import MAX_ORDER
@@ -48,8 +49,11 @@ def create_app(settings: ServerSettings, core: LogicCore) -> FastAPI:
     app = FastAPI(title="GuardAD logic", version="0.1.0", description="Per-session safety logic.")
     install_error_handlers(app)
 
-    add_health_routes(app, core.ready, "the session store is unreachable")
-    add_metrics_route(app, core.metrics.registry)
+    # The gauge is registered here, by the logic service's own app: embedded in a gateway, the logic's
+    # metrics share the gateway's registry, where the gateway reports its dependencies (the logic's included).
+    dependencies = DependencyCheck(core.dependencies, dependency_up_gauge(core.metrics.registry))
+    add_health_routes(app, core.ready, "the rules are not loaded", dependencies)
+    add_metrics_route(app, core.metrics.registry, dependencies.refresh)
 
     @app.post("/v1/logic/{tenant}/sessions/{session_id}/steps")
     async def update(

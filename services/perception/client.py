@@ -44,5 +44,9 @@ class GrpcPerceptionClient:
             return False
         return bool(response.status == health_pb2.HealthCheckResponse.SERVING)
 
+    async def dependencies(self) -> dict[str, bool]:
+        """The perception service."""
+        return {"perception": await self.ready()}
+
     async def close(self) -> None:
         await self._channel.close()

@@ -70,6 +70,10 @@ class GrpcRevisionClient:
             return False
         return bool(response.status == health_pb2.HealthCheckResponse.SERVING)
 
+    async def dependencies(self) -> dict[str, bool]:
+        """The revision service (without it a revision falls back to the guaranteed-safe action)."""
+        return {"revision": await self.ready()}
+
     async def close(self) -> None:
         await self._channel.close()
         await self._local.close()

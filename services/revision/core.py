@@ -264,6 +264,10 @@ class RevisionCore:
         """Always ready: without a reachable model every revision still has its guaranteed-safe fallback."""
         return True
 
+    async def dependencies(self) -> dict[str, bool]:
+        """None that could stop an answer (a model endpoint that is down means the fallback)."""
+        return {}
+
     async def close(self) -> None:
         for task in list(self._abandoned):
             task.cancel()

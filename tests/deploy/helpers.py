@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import os
 import re
 from collections.abc import Iterator
 from functools import cache
@@ -112,8 +113,13 @@ def validate_env(service: str, env: dict[str, str], monkeypatch: Any) -> None:
 
 @cache
 def health_routes() -> dict[str, frozenset[str]]:
-    """The GET routes of each service's REST app, built with in-process cores (no model, no Redis)."""
-    return asyncio.run(_build_routes())
+    """The GET routes of each service's REST app, built with in-process cores (no model, no Redis), on the
+    default settings: a test that set a manifest's GUARDAD_* environment may be the first to ask."""
+    saved = {name: os.environ.pop(name) for name in list(os.environ) if name.startswith("GUARDAD_")}
+    try:
+        return asyncio.run(_build_routes())
+    finally:
+        os.environ.update(saved)
 
 
 async def _build_routes() -> dict[str, frozenset[str]]:

@@ -155,6 +155,13 @@ def test_guardad_deployment(docs: list[dict[str, Any]], name: str, monkeypatch: 
     startup = container.get("startupProbe", {}).get("httpGet")
     if startup:
         assert startup["path"] in routes
+    # Dependency health is reported, not probed: a Redis blip must not take every replica out of the Service.
+    probed = {
+        container[p]["httpGet"]["path"]
+        for p in ("startupProbe", "readinessProbe", "livenessProbe")
+        if p in container
+    }
+    assert "/health/deps" not in probed
 
     for part in ("requests", "limits"):
         assert {"cpu", "memory"} <= set(container["resources"][part]), f"{name}: resources.{part}"

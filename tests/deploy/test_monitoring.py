@@ -17,6 +17,7 @@ from services.logic.metrics import LogicMetrics
 from tests.deploy.helpers import ROOT, compose_env, health_routes, load_compose, load_yaml
 
 PROMETHEUS = ROOT / "deploy" / "prometheus" / "prometheus.yml"
+ALERTS = ROOT / "deploy" / "prometheus" / "alerts.yml"
 GRAFANA = ROOT / "deploy" / "grafana"
 DASHBOARD = GRAFANA / "dashboards" / "guardad.json"
 
@@ -66,6 +67,22 @@ def test_prometheus_scrapes_the_gateway_metrics() -> None:
             host, _, port = target.rpartition(":")
             targets.add((host, int(port)))
     assert targets == {("gateway", gateway_port)}
+
+
+def test_alert_rules_are_loaded_and_query_exported_metrics() -> None:
+    config = load_yaml(PROMETHEUS)
+    mounts = dict(str(v).split(":")[:2] for v in load_compose()["services"]["prometheus"]["volumes"])
+    assert config["rule_files"] == [mounts["./deploy/prometheus/alerts.yml"]]
+    series = exported()
+    rules = {r["alert"]: r for group in load_yaml(ALERTS)["groups"] for r in group["rules"]}
+    for name, rule in rules.items():
+        used = set(re.findall(r"\bguardad_[a-z_]+\b", rule["expr"]))
+        assert used and used <= set(series), f"{name}: {sorted(used - set(series))} are not exported"
+        assert rule["labels"]["severity"] and rule["annotations"]["summary"], name
+    # A dependency down is alerted on by name (it no longer takes a replica out of readiness).
+    down = rules["GuardADDependencyDown"]
+    assert down["expr"] == "guardad_dependency_up == 0" and series["guardad_dependency_up"] == {"dependency"}
+    assert "{{ $labels.dependency }}" in down["annotations"]["summary"]
 
 
 def test_grafana_provisioning() -> None:

@@ -6,6 +6,10 @@ from __future__ import annotations
 import asyncio
 import time
 
+import grpc.aio
+from grpc_health.v1 import health_pb2, health_pb2_grpc
+
+from services.gateway.grpc_service import SERVICE_NAME, create_grpc_server
 from services.logic.settings import LogicSettings
 from tests.faults.conftest import gateway, metric, step
 from tests.redis_server import RedisServer, ping
@@ -60,3 +64,50 @@ async def test_redis_killed_and_restarted_under_load() -> None:
     assert recovered - back_at < 1.0, f"recovered {recovered - back_at:.2f} s after Redis returned"
     assert not any(d for t, d in after if t > recovered + 0.2), "no relapse once recovered"
     assert metric(metrics, "guardad_degraded_total") >= len(during)
+
+
+async def test_the_gateway_stays_ready_while_redis_is_down() -> None:
+    """Readiness is whether the process can answer, and without Redis it can (degraded): REST readiness and
+    gRPC health stay up through the outage, while /health/deps and guardad_dependency_up report Redis down."""
+    with RedisServer() as redis:
+        logic = LogicSettings(store="redis", redis_url=redis.url, redis_timeout_s=0.05)
+        async with gateway(logic=logic) as (client, core):
+            server, port = create_grpc_server(core, "127.0.0.1:0")
+            await server.start()
+            channel = grpc.aio.insecure_channel(f"127.0.0.1:{port}")
+            health = health_pb2_grpc.HealthStub(channel)
+            try:
+
+                async def observe(seq: int) -> tuple[int, bool, int, bool, dict[str, bool], float]:
+                    answer = await client.post("/v1/guard/check", json=step("car", seq, red=seq % 3 == 0))
+                    ready = await client.get("/health/ready")
+                    serving = await health.Check(health_pb2.HealthCheckRequest(service=SERVICE_NAME))
+                    deps = (await client.get("/health/deps")).json()["dependencies"]
+                    up = metric(
+                        (await client.get("/metrics")).text, "guardad_dependency_up", dependency="redis"
+                    )
+                    return (
+                        answer.status_code,
+                        answer.status_code == 200 and answer.json()["degraded"],
+                        ready.status_code,
+                        serving.status == health_pb2.HealthCheckResponse.SERVING,
+                        deps,
+                        up,
+                    )
+
+                before = await observe(1)
+                redis.kill()
+                during = [await observe(seq) for seq in range(2, 12)]
+                redis.start()
+                assert ping(redis.port)
+                after = await observe(12)
+            finally:
+                await channel.close()
+                await server.stop(0)
+
+    assert before == (200, False, 200, True, {"redis": True}, 1.0)
+    for status, degraded, ready, serving, deps, up in during:
+        assert (status, degraded) == (200, True), "answered, marked degraded"
+        assert (ready, serving) == (200, True), "still ready over REST and gRPC"
+        assert (deps, up) == ({"redis": False}, 0.0), "the dependency is reported down"
+    assert after == (200, False, 200, True, {"redis": True}, 1.0)

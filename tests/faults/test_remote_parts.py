@@ -84,8 +84,11 @@ async def test_logic_down_or_slow_fails_clearly_within_the_bound(kind: str, hang
             assert r.status_code in (503, 504), r.text
             assert "logic" in r.json()["detail"]
             assert elapsed < BOUND_S, f"logic {kind}: {elapsed:.2f} s"
+        # Without the logic nothing can be answered: not ready (unlike Redis or revision being down).
         ready = await asyncio.wait_for(client.get("/health/ready"), 5.0)
         assert ready.status_code == 503
+        deps = await asyncio.wait_for(client.get("/health/deps"), 5.0)
+        assert deps.json() == {"status": "degraded", "dependencies": {"logic": False}}
 
 
 @pytest.mark.parametrize("kind", ["down", "slow"])
@@ -105,8 +108,14 @@ async def test_revision_down_or_slow_answers_the_safe_fallback(
         d = r.json()
         assert d["revised"] and d["action"]["longitudinal"] in ("stop", "decelerate")
         assert elapsed < 0.3 + BOUND_S, f"revision {kind}: {elapsed:.2f} s"
+        # Revisions fall back without the revision service, so the gateway stays ready; deps say why.
+        assert (await client.get("/health/ready")).status_code == 200
+        deps = (await client.get("/health/deps")).json()
+        assert deps == {"status": "degraded", "dependencies": {"logic": True, "revision": False}}
         metrics = (await client.get("/metrics")).text
     assert metric(metrics, "guardad_fallbacks_total", reason="revision_unavailable") == 1
+    assert metric(metrics, "guardad_dependency_up", dependency="revision") == 0
+    assert metric(metrics, "guardad_dependency_up", dependency="logic") == 1
 
 
 async def test_logic_service_stopped_mid_run(logic_service: str) -> None:

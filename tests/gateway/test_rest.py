@@ -185,6 +185,8 @@ async def test_metrics_and_health(client: httpx.AsyncClient) -> None:
     assert 'guardad_logic_decisions_total{outcome="violation"} 1.0' in text
     assert (await client.get("/health/live")).json() == {"status": "live"}
     assert (await client.get("/health/ready")).status_code == 200
+    # The memory store depends on nothing outside the process.
+    assert (await client.get("/health/deps")).json() == {"status": "ok", "dependencies": {}}
     assert (await client.get("/docs")).status_code == 200
     assert "/v1/guard/check:batch" in (await client.get("/openapi.json")).json()["paths"]
 

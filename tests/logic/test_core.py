@@ -157,19 +157,21 @@ async def test_redis_killed_mid_stream_degrades_then_recovers(private_redis: Red
     try:
         red = {"environment": {"traffic_light": "red"}}
         assert not (await core.update("t", _step(1, **red))).degraded
-        assert await core.ready()
+        assert await core.ready() and await core.dependencies() == {"redis": True}
         private_redis.kill()
         started = time.monotonic()
         outage = await core.update("t", _step(2))
         assert time.monotonic() - started < 2.0
         # No history: the red light of step 1 is not remembered, but the answer is still given and marked.
-        assert outage.degraded and outage.decision.degraded and not await core.ready()
+        assert outage.degraded and outage.decision.degraded
+        # Still ready (it answers, degraded); the store's state is a dependency's.
+        assert await core.ready() and await core.dependencies() == {"redis": False}
         assert core.metrics.degraded._value.get() == 1  # type: ignore[attr-defined]
         # The red light of step 3 itself is still enforced: "accelerate" becomes the closest allowed action.
         assert (await core.update("t", _step(3, **red))).decision.action.longitudinal == "decelerate"
         private_redis.start()
         back = await core.update("t", _step(4))
-        assert not back.degraded and await core.ready()
+        assert not back.degraded and await core.dependencies() == {"redis": True}
         assert [w.seq for w in await core.window("t", "s1")] == [4]  # a fresh server: the session resumes
     finally:
         await core.close()

@@ -132,14 +132,17 @@ async def test_health_and_reflection(served: Served) -> None:
 
 
 class UnreachableStore(MemoryWindowStore):
+    dependency = "redis"
+
     async def ping(self) -> bool:
         return False
 
 
-async def test_not_serving_when_the_store_is_unreachable() -> None:
+async def test_serving_when_the_store_is_unreachable() -> None:
+    """Health is readiness: without its store the logic still answers (degraded), so it stays SERVING."""
     async with _serve(LogicCore(LOGIC, UnreachableStore())) as served:
         r = await health_pb2_grpc.HealthStub(served.channel).Check(health_pb2.HealthCheckRequest())
-        assert r.status == health_pb2.HealthCheckResponse.NOT_SERVING
+        assert r.status == health_pb2.HealthCheckResponse.SERVING
 
 
 class BrokenCore(LogicCore):

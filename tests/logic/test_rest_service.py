@@ -31,6 +31,10 @@ def _step(seq: int, **fields: Any) -> dict[str, Any]:
 
 
 class UnreachableStore(MemoryWindowStore):
+    """A store whose backend (named as Redis is) does not answer pings."""
+
+    dependency = "redis"
+
     async def ping(self) -> bool:
         return False
 
@@ -121,9 +125,19 @@ async def test_health(client: httpx.AsyncClient) -> None:
     assert r.status_code == 200 and r.json() == {"status": "ready"}
 
 
-async def test_not_ready_when_the_store_is_unreachable() -> None:
+async def test_deps_of_the_memory_store(client: httpx.AsyncClient) -> None:
+    r = await client.get("/health/deps")
+    assert r.status_code == 200 and r.json() == {"status": "ok", "dependencies": {}}
+
+
+async def test_still_ready_when_the_store_is_unreachable_and_deps_say_so() -> None:
     async with await _client(UnreachableStore()) as client:
         assert (await client.get("/health/live")).status_code == 200
+        # The logic answers without its store (degraded): that is no reason to leave the load balancer.
         r = await client.get("/health/ready")
-        assert r.status_code == 503
-        assert r.json() == {"error": "NotReady", "detail": "the session store is unreachable"}
+        assert r.status_code == 200 and r.json() == {"status": "ready"}
+        r = await client.get("/health/deps")
+        assert r.status_code == 200
+        assert r.json() == {"status": "degraded", "dependencies": {"redis": False}}
+        metrics = (await client.get("/metrics")).text
+        assert 'guardad_dependency_up{dependency="redis"} 0.0' in metrics

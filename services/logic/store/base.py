@@ -6,7 +6,7 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from enum import StrEnum
 from types import TracebackType
-from typing import Self
+from typing import ClassVar, Self
 
 from services.core.domain import MAX_SEQ
 from services.core.errors import InvalidInput
@@ -84,6 +84,9 @@ class WindowStore(ABC):
     :class:`~services.core.errors.NotReady`; bad arguments raise :class:`~services.core.errors.InvalidInput`.
     """
 
+    dependency: ClassVar[str | None] = None
+    """The external service this store depends on, as /health/deps names it; None for an in-process store."""
+
     @abstractmethod
     async def read(self, key: SessionKey) -> list[StoredStep]:
         """The session's window, oldest first; empty for an unknown or expired session."""
@@ -119,7 +122,8 @@ class WindowStore(ABC):
 
     @abstractmethod
     async def ping(self) -> bool:
-        """Whether the store can serve now (readiness). Never raises."""
+        """Whether the store can serve now (a dependency check: the logic answers degraded without it).
+        Never raises."""
 
     @abstractmethod
     async def close(self) -> None:

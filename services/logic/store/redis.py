@@ -120,6 +120,8 @@ class RedisWindowStore(WindowStore):
     reconnects on the next call, so the store works again as soon as Redis is back.
     """
 
+    dependency = "redis"
+
     def __init__(
         self,
         client: Redis | RedisCluster | PipelinedRedis,
