@@ -262,3 +262,9 @@ class Decision(_Model):
     prompt: str | None
     latency_ms: dict[str, float]
     degraded: bool = False
+    rules_version: str = Field(
+        default="",
+        description="The rule set that decided: the first 16 hex digits of its file's SHA-256 "
+        "(`sha256sum FILE | cut -c1-16`); empty on decisions stored by an older server.",
+    )
+    server_version: str = Field(default="", description="The version of the GuardAD server that decided.")

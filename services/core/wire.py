@@ -162,6 +162,8 @@ def decision_to_proto(decision: Decision) -> types_pb2.Decision:
         prompt=decision.prompt,
         latency_ms=decision.latency_ms,
         degraded=decision.degraded,
+        rules_version=decision.rules_version,
+        server_version=decision.server_version,
     )
 
 
@@ -214,5 +216,7 @@ def decision_from_proto(message: types_pb2.Decision, *, where: str = "decision")
         "prompt": opt(message, "prompt"),
         "latency_ms": dict(message.latency_ms),
         "degraded": message.degraded,
+        "rules_version": message.rules_version,
+        "server_version": message.server_version,
     }
     return validate(Decision, data, where)

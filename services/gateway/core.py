@@ -244,6 +244,8 @@ class GatewayCore:
                         for v in decision.violated
                     ],
                     "degraded": decision.degraded,
+                    "rules_version": decision.rules_version,
+                    "server_version": decision.server_version,
                 }
             )
         )

@@ -147,6 +147,11 @@ class Assessment:
         return self._state
 
     @property
+    def rules_version(self) -> str:
+        """The version of the rule set this step was assessed on."""
+        return self._logic.rules.version
+
+    @property
     def safe_mask(self) -> int:
         """The actions a final answer may take: all active hard constraints, and the soft ones where possible."""
         both = self.hard_allowed & self.soft_allowed
@@ -420,7 +425,12 @@ def load_rules(path: Path, settings: LogicSettings | None = None) -> RuleSet:
     if size > settings.max_rules_bytes:
         raise TooLarge(f"{path}: {size} bytes; the rule file limit is {settings.max_rules_bytes}")
     try:
-        text = path.read_text(encoding="utf-8")
+        # Bytes, not read_text: its newline translation would make the version differ from the file's hash.
+        text = path.read_bytes().decode("utf-8")
+    except OSError as exc:
+        raise RuleError(
+            f"cannot read the rule file: {exc.strerror}", source=str(path), line=0, col=0
+        ) from exc
     except UnicodeDecodeError as exc:
         raise RuleError("the rule file is not UTF-8", source=str(path), line=0, col=exc.start) from exc
     return parse_rules(text, source=str(path), max_formulas=settings.max_formulas)

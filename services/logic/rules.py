@@ -24,6 +24,7 @@ name (same as ``Zhat(name)``). Allowed-action expressions use action predicates 
 from __future__ import annotations
 
 import difflib
+import hashlib
 import math
 import re
 from dataclasses import dataclass, field
@@ -110,6 +111,7 @@ class RuleSet:
     constraints: tuple[ConstraintDecl, ...]
     formulas: tuple[Formula, ...]
     source: str = "<rules>"
+    version: str = ""  # content hash of the text the rules were parsed from (see parse_rules)
     _by_name: dict[str, ConstraintDecl] = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -417,9 +419,15 @@ def parse_rules(text: str, *, source: str = "<rules>", max_formulas: int = 10_00
             parser.constraint(line, lineno)
         else:
             parser.formula(line, lineno, raw)
-    rules = RuleSet(tuple(parser.constraints), tuple(parser.formulas), source)
+    rules = RuleSet(tuple(parser.constraints), tuple(parser.formulas), source, rules_version(text))
     validate(rules)
     return rules
+
+
+def rules_version(text: str) -> str:
+    """The version of a rule set: the first 16 hex digits of the SHA-256 of its text (UTF-8), so an operator
+    can tell which file decided with ``sha256sum FILE | cut -c1-16``."""
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
 
 
 def validate(rules: RuleSet) -> None:

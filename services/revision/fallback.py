@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from services.core.domain import Action, DecidedAction, Decision, Step
+from services.core.version import SERVER_VERSION
 from services.logic.actions import ParsedAction, render_behaviour
 from services.logic.engine import Assessment, fallback_action
 from services.revision.template import verbalize
@@ -32,6 +33,8 @@ def conservative_decision(step: Step, assessment: Assessment, latency_ms: dict[s
             state=assessment.state,
             prompt=None,
             latency_ms=latency_ms,
+            rules_version=assessment.rules_version,
+            server_version=SERVER_VERSION,
         )
     final = fallback_action(assessment)
     error = None if isinstance(base, ParsedAction) else base.reason
@@ -48,4 +51,6 @@ def conservative_decision(step: Step, assessment: Assessment, latency_ms: dict[s
         state=assessment.state,
         prompt=verbalize(assessment.violated, assessment.safe_mask, unparseable=error),
         latency_ms=latency_ms,
+        rules_version=assessment.rules_version,
+        server_version=SERVER_VERSION,
     )

@@ -19,6 +19,7 @@ import grpc.aio
 import pytest
 
 from services.logic.core import LogicCore
+from services.logic.engine import SafetyLogic
 from services.logic.grpc_service import create_grpc_server as logic_grpc_server
 from services.logic.settings import LogicSettings
 from tests.faults.conftest import gateway, metric, step
@@ -26,6 +27,7 @@ from tests.redis_server import free_port
 
 TIMEOUT_S = 0.4  # GUARDAD_GATEWAY_REMOTE_TIMEOUT_S for these tests
 BOUND_S = 2 * TIMEOUT_S + 0.5  # a retry on UNAVAILABLE fits in the timeout; the rest is slack
+RSS_ONLY = Path(__file__).resolve().parents[2] / "services" / "logic" / "rulesets" / "rss_only.mln"
 JPEG = Path(__file__).resolve().parents[2] / "models" / "test-images" / "bus.jpg"
 
 
@@ -148,3 +150,22 @@ async def test_perception_down_or_slow_fails_frames_clearly_but_not_detections(
         assert elapsed < BOUND_S, f"perception {kind}: {elapsed:.2f} s"
         r, _ = await _timed_post(client, step("cam", 2, entities=[{"class": "car", "position": [30.0, 0.0]}]))
         assert r.status_code == 200, r.text
+
+
+async def test_a_remote_logic_decision_names_the_logic_services_rules() -> None:
+    """rules_version comes from the process that decided: here the logic service, on rules of its own."""
+    own = LogicSettings(rules_path=RSS_ONLY)
+    core = LogicCore.from_settings(own)
+    server, port = logic_grpc_server(core, "127.0.0.1:0")
+    await server.start()
+    try:
+        async with gateway(logic_target=f"127.0.0.1:{port}", remote_timeout_s=TIMEOUT_S) as (client, _core):
+            d = (await client.post("/v1/guard/check", json=step("car", 1, red=True))).json()
+    finally:
+        await server.stop(0)
+        await core.close()
+    assert (
+        d["rules_version"]
+        == core.logic.rules.version
+        != SafetyLogic.from_settings(LogicSettings()).rules.version
+    )

@@ -10,10 +10,11 @@ import pytest
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 from services.core.domain import Step
+from services.core.version import SERVER_VERSION
 from services.core.wire import step_to_proto
 from services.gateway.grpc_service import create_grpc_server
 from services.proto_gen.guardad.v1 import gateway_pb2, gateway_pb2_grpc
-from tests.gateway.conftest import KEYS, make_core
+from tests.gateway.conftest import KEYS, LOGIC, make_core
 
 
 def _step(seq: int, light: str = "red", session: str = "car-1") -> gateway_pb2.CheckRequest:
@@ -42,6 +43,14 @@ async def channel() -> AsyncIterator[grpc.aio.Channel]:
     finally:
         await ch.close()
         await server.stop(None)
+
+
+async def test_decisions_carry_the_rules_and_server_version(channel: grpc.aio.Channel) -> None:
+    stub = gateway_pb2_grpc.GuardStub(channel)
+    r = await stub.Check(_step(1), metadata=META)
+    assert r.decision.violation
+    assert r.decision.rules_version == LOGIC.rules.version and len(r.decision.rules_version) == 16
+    assert r.decision.server_version == SERVER_VERSION
 
 
 async def test_check_batch_reset(channel: grpc.aio.Channel) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import base64
+import hashlib
 import json
 import logging
 from collections.abc import AsyncIterator
@@ -12,7 +13,9 @@ import pytest
 
 from services.core.logs import JsonFormatter
 from services.core.settings import ServerSettings
+from services.core.version import SERVER_VERSION
 from services.gateway.rest import create_app
+from services.logic.settings import DEFAULT_RULES
 from tests.gateway.conftest import auth, make_core
 
 RED = {
@@ -46,6 +49,18 @@ async def test_check_revises_a_red_light_run(client: httpx.AsyncClient) -> None:
     ]
     assert d["prompt"] == "Red light detected. Only actions that stop or decelerate are allowed."
     assert len(d["trace_id"]) == 32 and {"logic", "total"} <= set(d["latency_ms"])
+
+
+async def test_every_decision_names_its_rules_and_server_version(client: httpx.AsyncClient) -> None:
+    red = (await client.post("/v1/guard/check", json=RED, headers=auth("acme"))).json()
+    green = RED | {"seq": 2, "timestamp": 0.5, "environment": {"traffic_light": "green"}}
+    ok = (await client.post("/v1/guard/check", json=green, headers=auth("acme"))).json()
+    expected = hashlib.sha256(DEFAULT_RULES.read_bytes()).hexdigest()[:16]  # `sha256sum FILE | cut -c1-16`
+    for d in (red, ok):
+        assert d["rules_version"] == expected and d["server_version"] == SERVER_VERSION != ""
+    assert red["violation"] and not ok["violation"]
+    retry = (await client.post("/v1/guard/check", json=RED, headers=auth("acme"))).json()
+    assert retry["rules_version"] == expected  # a replay answers as stored, version included
 
 
 async def test_auth_and_tenant_isolation(client: httpx.AsyncClient) -> None:
@@ -169,6 +184,7 @@ async def test_revised_decisions_leave_an_audit_record(
     assert audit["trace_id"] == d["trace_id"] and audit["tenant"] == "acme" and audit["seq"] == 1
     assert audit["base_action"] == "straight/accelerate" and audit["action"] == "straight/decelerate"
     assert audit["violated"][0]["constraint"] == "stop_for_red"
+    assert (audit["rules_version"], audit["server_version"]) == (d["rules_version"], d["server_version"])
     assert "key-acme" not in record.getMessage()
     formatted = json.loads(JsonFormatter().format(record))
     assert formatted["logger"] == "guardad.audit" and formatted["trace_id"] == d["trace_id"]

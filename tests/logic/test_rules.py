@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import hashlib
 import math
+from pathlib import Path
 
 import pytest
 from hypothesis import given, settings
@@ -165,3 +167,16 @@ def test_fuzzed_rule_files_either_parse_or_raise_rule_error(pieces: list[str], n
         parse_rules(text)
     except RuleError as err:
         assert err.line >= 1 and err.col >= 0
+
+
+def test_the_version_is_the_file_content_hash(tmp_path: Path) -> None:
+    data = DEFAULT_RULES.read_bytes()
+    default = load_rules(DEFAULT_RULES)
+    assert default.version == hashlib.sha256(data).hexdigest()[:16]  # what `sha256sum | cut -c1-16` prints
+    crlf = tmp_path / "crlf.mln"
+    crlf.write_bytes(data.replace(b"\n", b"\r\n"))  # hashed as stored, not after newline translation
+    assert load_rules(crlf).version == hashlib.sha256(crlf.read_bytes()).hexdigest()[:16] != default.version
+    edited = tmp_path / "edited.mln"
+    edited.write_bytes(data + b"\n// a comment is content too\n")
+    assert load_rules(edited).version not in ("", default.version)
+    assert parse_rules(data.decode()).version == default.version

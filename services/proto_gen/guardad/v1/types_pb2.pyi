@@ -469,6 +469,8 @@ class Decision(_message.Message):
     PROMPT_FIELD_NUMBER: _builtins.int
     LATENCY_MS_FIELD_NUMBER: _builtins.int
     DEGRADED_FIELD_NUMBER: _builtins.int
+    RULES_VERSION_FIELD_NUMBER: _builtins.int
+    SERVER_VERSION_FIELD_NUMBER: _builtins.int
     session_id: _builtins.str
     seq: _builtins.int
     base_action_error: _builtins.str
@@ -479,6 +481,12 @@ class Decision(_message.Message):
     prompt: _builtins.str
     degraded: _builtins.bool
     """Decided without session history because the store was unreachable."""
+    rules_version: _builtins.str
+    """The rule set that decided: the first 16 hex digits of its file's SHA-256; empty on decisions stored by an
+    older server.
+    """
+    server_version: _builtins.str
+    """The version of the GuardAD server that decided."""
     @_builtins.property
     def action(self) -> Global___DecidedAction:
         """The safe action to execute."""
@@ -511,10 +519,12 @@ class Decision(_message.Message):
         prompt: _builtins.str | None = ...,
         latency_ms: _abc.Mapping[_builtins.str, _builtins.float] | None = ...,
         degraded: _builtins.bool = ...,
+        rules_version: _builtins.str = ...,
+        server_version: _builtins.str = ...,
     ) -> None: ...
     _HasFieldArgType: _TypeAlias = _typing.Literal["_base_action_error", b"_base_action_error", "_prompt", b"_prompt", "action", b"action", "base_action", b"base_action", "base_action_error", b"base_action_error", "prompt", b"prompt"]  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["_base_action_error", b"_base_action_error", "_prompt", b"_prompt", "action", b"action", "base_action", b"base_action", "base_action_error", b"base_action_error", "degraded", b"degraded", "latency_ms", b"latency_ms", "prompt", b"prompt", "revised", b"revised", "seq", b"seq", "session_id", b"session_id", "state", b"state", "strategy", b"strategy", "violated", b"violated", "violation", b"violation"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["_base_action_error", b"_base_action_error", "_prompt", b"_prompt", "action", b"action", "base_action", b"base_action", "base_action_error", b"base_action_error", "degraded", b"degraded", "latency_ms", b"latency_ms", "prompt", b"prompt", "revised", b"revised", "rules_version", b"rules_version", "seq", b"seq", "server_version", b"server_version", "session_id", b"session_id", "state", b"state", "strategy", b"strategy", "violated", b"violated", "violation", b"violation"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
     _WhichOneofReturnType__base_action_error: _TypeAlias = _typing.Literal["base_action_error"]  # noqa: Y015
     _WhichOneofArgType__base_action_error: _TypeAlias = _typing.Literal["_base_action_error", b"_base_action_error"]  # noqa: Y015
