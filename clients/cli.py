@@ -1,4 +1,4 @@
-"""The ``guardad`` command line: serve, check, replay (in process or against a server), eval."""
+"""The ``guardad`` command line: serve, check, replay (in process or against a server), rules check, eval."""
 
 from __future__ import annotations
 
@@ -19,6 +19,7 @@ from services.gateway.core import GatewayCore
 from services.gateway.schema import CheckRequest, CheckResponse
 from services.gateway.settings import GatewaySettings
 from services.logic.core import LogicCore
+from services.logic.engine import SafetyLogic
 from services.logic.settings import LogicSettings
 
 # One step in, its decision out: the in-process gateway or a server through the client.
@@ -213,6 +214,29 @@ def _replay(args: argparse.Namespace) -> int:
         return 2
 
 
+def _rules_check(args: argparse.Namespace) -> int:
+    """Validate a rule file offline, exactly as a server loads it (at start and on a reload), under the
+    limits the environment sets (GUARDAD_LOGIC_MAX_RULES_BYTES, ..._MAX_FORMULAS): the same errors."""
+    try:
+        logic = SafetyLogic.from_file(Path(args.file), LogicSettings())
+    except GuardError as exc:
+        print(f"guardad: {type(exc).__name__}: {exc.message}", file=sys.stderr)
+        return 1
+    except ValidationError as exc:
+        print(f"guardad: invalid settings: {exc}", file=sys.stderr)
+        return 2
+    info = logic.describe()
+    if args.json:
+        print(orjson.dumps(info.model_dump(mode="json"), option=orjson.OPT_INDENT_2).decode())
+    else:
+        hard = sum(c.hard for c in info.constraints)
+        print(
+            f"{args.file}: ok, rules_version {info.version}: {len(info.constraints)} constraints ({hard} hard), "
+            f"{len(info.formulas)} formulas"
+        )
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args_list = list(sys.argv[1:] if argv is None else argv)
     if args_list[:1] == ["eval"]:  # its own parser (services/eval/cli.py): options pass through untouched
@@ -233,6 +257,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     ck.add_argument("step", help="JSON file of one step, '-' for standard input")
     ck.add_argument("--frame", help="a JPEG or PNG frame to send with the step")
     _add_remote_options(ck)
+    rules = sub.add_parser("rules", help="rule files: check one offline").add_subparsers(
+        dest="rules_command", required=True
+    )
+    rc = rules.add_parser("check", help="validate a rule file as a server would (exit 1 with its error)")
+    rc.add_argument("file", help="the rule file (.mln)")
+    rc.add_argument("--json", action="store_true", help="print the rule set as GET /v1/rules lists it")
     sv = sub.add_parser("serve", help="run a server: the embedded guard (default) or one service alone")
     sv.add_argument(
         "service", nargs="?", default="gateway", choices=["gateway", "all", "logic", "perception", "revision"]
@@ -247,6 +277,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _serve(args.service, args.host, args.port, args.workers)
     if args.command == "check":
         return _check(args)
+    if args.command == "rules":
+        return _rules_check(args)
     return _replay(args)
 
 

@@ -268,3 +268,32 @@ class Decision(_Model):
         "(`sha256sum FILE | cut -c1-16`); empty on decisions stored by an older server.",
     )
     server_version: str = Field(default="", description="The version of the GuardAD server that decided.")
+
+
+class ConstraintInfo(_Model):
+    """One constraint of the active rule set, as declared."""
+
+    name: str
+    hard: bool
+    threshold: float = Field(description="The marginal at which it becomes active.")
+    allowed: tuple[str, ...] = Field(description="The actions it allows, as 'lateral/longitudinal'.")
+    reason: str
+    line: int = Field(description="Its line in the rule file.")
+
+
+class FormulaInfo(_Model):
+    """One rule or formula of the active rule set."""
+
+    text: str = Field(description="As written (without its comment).")
+    weight: float | None = Field(description="Its weight; null for a hard rule.")
+    line: int
+
+
+class RuleSetInfo(_Model):
+    """The rule set a server decides with."""
+
+    version: str = Field(description="What decisions report as rules_version.")
+    source: str = Field(description="The rule file it was read from.")
+    server_version: str
+    constraints: tuple[ConstraintInfo, ...]
+    formulas: tuple[FormulaInfo, ...]

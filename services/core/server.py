@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import asyncio
+import logging
+import signal
 import socket
 import sys
 from collections.abc import Awaitable, Callable
@@ -10,7 +13,10 @@ import grpc.aio
 import uvicorn
 from fastapi import FastAPI
 
+from services.core.errors import GuardError
 from services.core.settings import ServerSettings
+
+log = logging.getLogger("guardad")
 
 GrpcFactory = Callable[[str], tuple[grpc.aio.Server, int]]
 
@@ -21,8 +27,12 @@ async def serve_rest_and_grpc(
     app: FastAPI,
     grpc_factory: GrpcFactory,
     close: Callable[[], Awaitable[None]],
+    reload: Callable[[], Awaitable[object]] | None = None,
 ) -> None:
-    """Serve ``app`` on ``server.port`` and the gRPC server on ``server.grpc_port``; ``close`` the core after."""
+    """Serve ``app`` on ``server.port`` and the gRPC server on ``server.grpc_port``; ``close`` the core after.
+    With ``reload``, SIGHUP runs it (the rules' reload: its outcome is logged, the server keeps serving)."""
+    if reload is not None:
+        on_sighup(reload)
     try:
         grpc_server, grpc_port = grpc_factory(f"{server.host}:{server.grpc_port}")
         await grpc_server.start()
@@ -34,6 +44,29 @@ async def serve_rest_and_grpc(
             await grpc_server.stop(1.0)
     finally:
         await close()
+
+
+def on_sighup(reload: Callable[[], Awaitable[object]]) -> None:
+    """Run ``reload`` on each SIGHUP (one at a time: a signal during a reload starts another after it)."""
+    loop = asyncio.get_running_loop()
+    lock = asyncio.Lock()
+    running: set[asyncio.Task[None]] = set()  # kept referenced until done
+
+    async def run() -> None:
+        async with lock:
+            try:
+                await reload()
+            except GuardError as exc:  # an invalid rule file: logged by the reload, the old rules stay
+                log.warning("SIGHUP: not reloaded: %s", exc.message)
+            except Exception:
+                log.exception("SIGHUP: reload failed")
+
+    def signalled() -> None:
+        task = loop.create_task(run())
+        running.add(task)
+        task.add_done_callback(running.discard)
+
+    loop.add_signal_handler(signal.SIGHUP, signalled)
 
 
 def rest_sockets(server: ServerSettings) -> list[socket.socket] | None:

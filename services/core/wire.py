@@ -17,6 +17,7 @@ from services.core.domain import (
     DecidedAction,
     Decision,
     Entity,
+    RuleSetInfo,
     Step,
     TrafficLight,
     ViolatedConstraint,
@@ -220,3 +221,45 @@ def decision_from_proto(message: types_pb2.Decision, *, where: str = "decision")
         "server_version": message.server_version,
     }
     return validate(Decision, data, where)
+
+
+# --- rule sets --------------------------------------------------------------------------------------------------
+def rules_to_proto(info: RuleSetInfo) -> types_pb2.RuleSetInfo:
+    return types_pb2.RuleSetInfo(
+        version=info.version,
+        source=info.source,
+        server_version=info.server_version,
+        constraints=[
+            types_pb2.ConstraintInfo(
+                name=c.name,
+                hard=c.hard,
+                threshold=c.threshold,
+                allowed=list(c.allowed),
+                reason=c.reason,
+                line=c.line,
+            )
+            for c in info.constraints
+        ],
+        formulas=[types_pb2.FormulaInfo(text=f.text, weight=f.weight, line=f.line) for f in info.formulas],
+    )
+
+
+def rules_from_proto(message: types_pb2.RuleSetInfo) -> RuleSetInfo:
+    data: dict[str, Any] = {
+        "version": message.version,
+        "source": message.source,
+        "server_version": message.server_version,
+        "constraints": [
+            {
+                "name": c.name,
+                "hard": c.hard,
+                "threshold": c.threshold,
+                "allowed": list(c.allowed),
+                "reason": c.reason,
+                "line": c.line,
+            }
+            for c in message.constraints
+        ],
+        "formulas": [{"text": f.text, "weight": opt(f, "weight"), "line": f.line} for f in message.formulas],
+    }
+    return validate(RuleSetInfo, data, "rules")

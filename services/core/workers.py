@@ -2,7 +2,7 @@
 
 Each worker is a whole server (REST and gRPC on one event loop, its own core) that binds the ports with
 SO_REUSEPORT; the kernel spreads incoming connections over the workers. The parent only supervises: it
-forwards SIGTERM/SIGINT and, if a worker dies on its own, stops the others and exits non-zero, so the process
+forwards SIGTERM/SIGINT (and SIGHUP, the rules' reload) and, if a worker dies on its own, stops the others and exits non-zero, so the process
 manager (systemd, Kubernetes) restarts the whole server rather than running it short-handed.
 
 Workers share nothing in memory: state that must be shared (session windows, the inspector's history) has to
@@ -63,7 +63,13 @@ def run_workers(server: ServerSettings, serve: Serve, *, log_level: str | None =
         nonlocal stopping
         stopping = True
 
+    def forward(signum: int, frame: FrameType | None) -> None:
+        for child in children:  # SIGHUP (reload the rules) is every worker's
+            if child.is_alive() and child.pid is not None:
+                os.kill(child.pid, signum)
+
     previous = {s: signal.signal(s, stop) for s in (signal.SIGTERM, signal.SIGINT)}
+    previous[signal.SIGHUP] = signal.signal(signal.SIGHUP, forward)
     try:
         for child in children:
             child.start()

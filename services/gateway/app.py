@@ -97,5 +97,10 @@ async def serve(server: ServerSettings) -> None:
     """The gateway: REST on ``server.port`` and gRPC on ``server.grpc_port`` until stopped."""
     core = await build_gateway()
     await serve_rest_and_grpc(
-        "gateway", server, create_app(server, core), partial(create_grpc_server, core), core.close
+        "gateway",
+        server,
+        create_app(server, core),
+        partial(create_grpc_server, core),
+        core.close,
+        reload=core.reload_rules,
     )

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import hmac
+from collections.abc import Iterable
 from pathlib import Path
 
 from services.core.errors import Forbidden, InvalidInput, Unauthenticated
@@ -19,9 +20,14 @@ def _digest(key: str) -> bytes:
 class ApiKeyAuth:
     """Resolves the tenant of a request from its API key (``Authorization: Bearer <key>`` or gRPC metadata)."""
 
-    def __init__(self, keys: dict[str, str], *, disabled: bool = False) -> None:
+    def __init__(
+        self, keys: dict[str, str], *, admin_keys: Iterable[str] = (), disabled: bool = False
+    ) -> None:
         self.disabled = disabled
         self._tenants = {_digest(k): t for k, t in keys.items()}
+        self._admins = [_digest(k) for k in admin_keys]
+        if any(d in self._tenants for d in self._admins):
+            raise InvalidInput("an admin key (GUARDAD_GATEWAY_ADMIN_API_KEYS) is also a tenant's API key")
 
     @classmethod
     def from_settings(cls, settings: GatewaySettings) -> ApiKeyAuth:
@@ -38,22 +44,41 @@ class ApiKeyAuth:
                 "no API keys configured: set GUARDAD_GATEWAY_API_KEYS or GUARDAD_GATEWAY_API_KEYS_FILE, "
                 "or GUARDAD_GATEWAY_AUTH_DISABLED=true for local use"
             )
-        return cls(keys, disabled=settings.auth_disabled)
+        admins = [k.strip() for k in settings.admin_api_keys.split(",") if k.strip()]
+        return cls(keys, admin_keys=admins, disabled=settings.auth_disabled)
 
     def tenant(self, authorization: str | None) -> str:
         """The tenant for an ``Authorization`` header value (or gRPC ``authorization`` metadata)."""
         if self.disabled:
             return DEFAULT_TENANT
-        if not authorization:
-            raise Unauthenticated("missing API key: send 'Authorization: Bearer <key>'")
-        scheme, _, key = authorization.strip().partition(" ")
-        if scheme.lower() != "bearer" or not key.strip():
-            raise Unauthenticated("malformed Authorization header: expected 'Bearer <key>'")
-        wanted = _digest(key.strip())
+        wanted = _bearer(authorization)
         for digest, tenant in self._tenants.items():
             if hmac.compare_digest(digest, wanted):
                 return tenant
         raise Forbidden("unknown API key")
+
+    def admin(self, authorization: str | None) -> None:
+        """Pass an admin key (any request when auth is disabled); refuse tenant keys and unknown ones."""
+        if self.disabled:
+            return
+        wanted = _bearer(authorization)
+        if any(hmac.compare_digest(digest, wanted) for digest in self._admins):
+            return
+        if any(hmac.compare_digest(digest, wanted) for digest in self._tenants):
+            raise Forbidden(
+                "this endpoint needs an admin key (GUARDAD_GATEWAY_ADMIN_API_KEYS), not a tenant's"
+            )
+        raise Forbidden("unknown API key")
+
+
+def _bearer(authorization: str | None) -> bytes:
+    """The digest of the key in ``Bearer <key>``."""
+    if not authorization:
+        raise Unauthenticated("missing API key: send 'Authorization: Bearer <key>'")
+    scheme, _, key = authorization.strip().partition(" ")
+    if scheme.lower() != "bearer" or not key.strip():
+        raise Unauthenticated("malformed Authorization header: expected 'Bearer <key>'")
+    return _digest(key.strip())
 
 
 def _read_keys_file(path: Path) -> dict[str, str]:

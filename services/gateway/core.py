@@ -7,13 +7,14 @@ reached through their cores' interfaces, in process here (embedded mode).
 
 from __future__ import annotations
 
+import asyncio
 import json
 import logging
 import time
 import uuid
 from collections.abc import Sequence
 
-from services.core.domain import Decision, Environment, Step
+from services.core.domain import Decision, Environment, RuleSetInfo, Step
 from services.core.errors import GuardError, InvalidInput, TooLarge
 from services.gateway.auth import ApiKeyAuth
 from services.gateway.inspector import Inspector
@@ -61,6 +62,18 @@ class GatewayCore:
     def authenticate(self, authorization: str | None) -> str:
         """The tenant of a request, from its ``Authorization`` header or gRPC metadata."""
         return self.auth.tenant(authorization)
+
+    def authorize_admin(self, authorization: str | None) -> None:
+        """Let an admin key through (for the admin endpoints); raise for anything else."""
+        self.auth.admin(authorization)
+
+    async def rules(self) -> RuleSetInfo:
+        """The rule set in force (of the logic service, in remote mode)."""
+        return await self.logic.rules()
+
+    async def reload_rules(self) -> RuleSetInfo:
+        """Reload the rule file, validated before it replaces the rules in force (see LogicCore.reload_rules)."""
+        return await self.logic.reload_rules()
 
     async def check(self, tenant: str, request: CheckInput) -> CheckResponse:
         self.limiter.take(tenant)
@@ -145,11 +158,10 @@ class GatewayCore:
 
     async def dependencies(self) -> dict[str, bool]:
         """Each dependency of this process (the Redis of the windows, remote parts) and whether it is up."""
-        states = await self.logic.dependencies()
-        if self.revision is not None:
-            states |= await self.revision.dependencies()
-        if self.perception is not None:
-            states |= await self.perception.dependencies()
+        parts = [p for p in (self.logic, self.revision, self.perception) if p is not None]
+        states: dict[str, bool] = {}
+        for part in await asyncio.gather(*(p.dependencies() for p in parts)):  # one slow part, not the sum
+            states |= part
         return states
 
     async def close(self) -> None:

@@ -16,11 +16,11 @@ from pydantic import ValidationError
 
 from services.core.errors import GuardError, InvalidInput
 from services.core.grpc_errors import MethodInterceptor, abort, build_grpc_server, status_code
-from services.core.wire import decision_to_proto, invalid, step_from_proto
+from services.core.wire import decision_to_proto, invalid, rules_to_proto, step_from_proto
 from services.gateway.core import GatewayCore
 from services.gateway.metrics import GatewayMetrics
 from services.gateway.schema import CheckInput, CheckOptions, CheckResponse
-from services.proto_gen.guardad.v1 import gateway_pb2, gateway_pb2_grpc
+from services.proto_gen.guardad.v1 import gateway_pb2, gateway_pb2_grpc, types_pb2
 
 SERVICE_NAME = gateway_pb2.DESCRIPTOR.services_by_name["Guard"].full_name
 
@@ -95,6 +95,10 @@ class GuardServicer(gateway_pb2_grpc.GuardServicer):
         if not request.session_id:
             raise InvalidInput.field("session_id", "is required")
         return gateway_pb2.ResetSessionResponse(reset=await self.core.reset(tenant, request.session_id))
+
+    async def GetRules(self, request: types_pb2.GetRulesRequest, context: Context) -> types_pb2.RuleSetInfo:
+        self.core.authenticate(_authorization(context))
+        return rules_to_proto(await self.core.rules())
 
     async def StreamSession(
         self, request_iterator: AsyncIterator[gateway_pb2.CheckRequest], context: Context

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Protocol
 
-from services.core.domain import Step
+from services.core.domain import RuleSetInfo, Step
 from services.logic.core import Finalize, LogicResult
 from services.perception import PerceptionCore, PerceptionResult
 from services.revision.core import RevisionRequest, RevisionResult
@@ -18,6 +18,10 @@ class LogicPort(Protocol):
     async def resubmit(self, tenant: str, step: Step) -> LogicResult: ...
 
     async def reset(self, tenant: str, session_id: str) -> bool: ...
+
+    async def rules(self) -> RuleSetInfo: ...
+
+    async def reload_rules(self) -> RuleSetInfo: ...
 
     async def ready(self) -> bool: ...
 

@@ -8,6 +8,8 @@ from typing import Annotated
 from fastapi import FastAPI, Header, Path, Response
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from services.core.domain import RuleSetInfo
+from services.core.errors import Conflict
 from services.core.health import DependencyCheck
 from services.core.rest import (
     BodySizeLimit,
@@ -33,6 +35,8 @@ _AUTH = (400, 401, 403, 413)
 CHECK_ERRORS = error_responses(*_AUTH, 404, 409, 429, 503, 504)
 BATCH_ERRORS = error_responses(*_AUTH, 429)
 RESET_ERRORS = error_responses(*_AUTH, 503)
+RULES_ERRORS = error_responses(401, 403, 503)
+RELOAD_ERRORS = error_responses(400, 401, 403, 409, 413, 503)
 
 
 def create_app(settings: ServerSettings, core: GatewayCore) -> FastAPI:
@@ -65,6 +69,23 @@ def create_app(settings: ServerSettings, core: GatewayCore) -> FastAPI:
     async def reset(session_id: SessionId, authorization: Authorization = None) -> dict[str, bool]:
         tenant = core.authenticate(authorization)
         return {"reset": await core.reset(tenant, session_id)}
+
+    @app.get("/v1/rules", response_model=RuleSetInfo, responses=RULES_ERRORS)
+    async def rules(authorization: Authorization = None) -> Response:
+        core.authenticate(authorization)
+        return model_response(await core.rules())
+
+    @app.post("/v1/rules:reload", response_model=RuleSetInfo, responses=RELOAD_ERRORS)
+    async def reload_rules(authorization: Authorization = None) -> Response:
+        """Read the rule file again (admin key): the new rules replace the old only if the file is valid (else
+        400 with the file:line:col error, and the old rules stay)."""
+        core.authorize_admin(authorization)
+        if settings.workers > 1:
+            raise Conflict(
+                "with GUARDAD_WORKERS > 1 a request reaches one worker: send SIGHUP to the server's parent "
+                "process, which passes it to every worker"
+            )
+        return model_response(await core.reload_rules())
 
     add_inspector_routes(app, core)
     app.add_middleware(BodySizeLimit, limit=settings.max_body_bytes)

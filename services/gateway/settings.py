@@ -40,6 +40,10 @@ class GatewaySettings(BaseSettings):
     api_keys_file: Path | None = None
     """File of API keys, one 'key tenant' pair per line ('#' comments); read at start."""
 
+    admin_api_keys: str = ""
+    """Admin keys, comma-separated, for the admin endpoints (POST /v1/rules:reload): none of them may be a
+    tenant's key, and tenant keys are refused there. Empty: no admin access (403), unless auth is disabled."""
+
     max_batch_steps: int = Field(default=256, ge=1)
     """Most steps in one check:batch call (413 beyond)."""
 

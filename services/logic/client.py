@@ -18,11 +18,13 @@ import grpc.aio
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 from services.core import errors
-from services.core.domain import Step
+from services.core.domain import RuleSetInfo, Step
 from services.core.error_details import error_from_rpc
+from services.core.errors import Conflict
+from services.core.wire import rules_from_proto
 from services.logic.convert import decision_to_proto, step_to_proto, update_response_from_proto
 from services.logic.core import Finalize, LogicResult
-from services.proto_gen.guardad.v1 import logic_pb2, logic_pb2_grpc
+from services.proto_gen.guardad.v1 import logic_pb2, logic_pb2_grpc, types_pb2
 
 T = TypeVar("T")
 SERVICE_NAME = logic_pb2.DESCRIPTOR.services_by_name["Logic"].full_name
@@ -113,6 +115,21 @@ class GrpcLogicClient:
         except grpc.aio.AioRpcError:
             return False
         return bool(response.status == health_pb2.HealthCheckResponse.SERVING)
+
+    async def rules(self) -> RuleSetInfo:
+        """The rule set the logic service decides with."""
+        try:
+            response = await self._stub.GetRules(types_pb2.GetRulesRequest(), timeout=self.timeout_s)
+        except grpc.aio.AioRpcError as exc:
+            raise remote_error(exc, "logic") from None
+        return rules_from_proto(response)
+
+    async def reload_rules(self) -> RuleSetInfo:
+        # A remote logic service may run many replicas, and a call reaches one: each process reloads itself.
+        raise Conflict(
+            "the rules live in the logic service (GUARDAD_GATEWAY_LOGIC_TARGET): reload them there, with SIGHUP "
+            "to every logic process (or a rollout)"
+        )
 
     async def dependencies(self) -> dict[str, bool]:
         """The logic service (its own /health/deps says how its store is)."""

@@ -5,16 +5,18 @@ No transport code here: REST routes and the gRPC servicer convert their wire typ
 
 from __future__ import annotations
 
+import asyncio
 import functools
 import hashlib
+import logging
 import time
 from collections import OrderedDict
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, replace
 
 from services.core import action_space
-from services.core.domain import Action, Decision, Step, Strategy
-from services.core.errors import Conflict, InvalidInput, NotFound, NotReady
+from services.core.domain import Action, Decision, RuleSetInfo, Step, Strategy
+from services.core.errors import Conflict, GuardError, InvalidInput, NotFound, NotReady
 from services.logic.actions import ParsedAction, parse_action
 from services.logic.engine import Assessment, SafetyLogic, StepRecord
 from services.logic.metrics import LogicMetrics
@@ -29,6 +31,8 @@ from services.logic.store import (
 )
 from services.logic.tracking import Tracker, TrackerSettings
 from services.revision.fallback import conservative_decision, decided
+
+log = logging.getLogger("guardad.logic")
 
 
 @dataclass(frozen=True, slots=True)
@@ -163,6 +167,8 @@ class LogicCore:
         tracker: Tracker | None = None,
         metrics: LogicMetrics | None = None,
     ) -> None:
+        # The rules in force, replaced whole by reload_rules. Each call reads it once and decides on that
+        # object to the end, so a step in flight during a reload finishes on (and reports) the rules it began with.
         self.logic = logic
         self.settings = logic.settings
         self.store = store
@@ -173,6 +179,7 @@ class LogicCore:
             )
         )
         self.metrics = metrics or LogicMetrics()
+        self.metrics.rules_info.labels(logic.rules.version).set(1)
         self.windows = WindowCache(self.settings.window_cache_sessions)
 
     @classmethod
@@ -193,6 +200,7 @@ class LogicCore:
                 f"options.n is {order}; this server keeps windows of {limit} steps (GUARDAD_LOGIC_MAX_N), so n "
                 "may be at most that"
             )
+        logic = self.logic  # this step's rules, whatever a reload does meanwhile
         key = SessionKey(tenant, step.session_id)
         step_json = step.model_dump_json()
         digest = _digest(step_json)
@@ -209,7 +217,7 @@ class LogicCore:
                     stored = tuple(await self.store.read(key))
                 except NotReady:
                     self.windows.drop(key)
-                    return self._degraded(step, order)
+                    return self._degraded(logic, step, order)
                 for entry in stored:
                     if entry.seq == step.seq:
                         return self._replay(entry, digest, step)
@@ -222,7 +230,7 @@ class LogicCore:
                 last = (stored[-1].seq, stored[-1].digest) if stored else None
                 self.metrics.window_cache.labels("miss").inc()
             cached = None  # a second pass (RACED) reads the store
-            assessment, decision = self._decide(step, list(history), order)
+            assessment, decision = self._decide(logic, step, list(history), order)
             verdict = Verdict(
                 step,
                 decision,
@@ -245,7 +253,7 @@ class LogicCore:
                 )
             except NotReady:
                 self.windows.drop(key)
-                return self._degraded(step, order)
+                return self._degraded(logic, step, order)
             if result.status is AppendStatus.APPENDED:
                 # The store's window ended with ``last`` before this append (it checked): this is its window now.
                 keep = self.settings.window_length
@@ -290,7 +298,8 @@ class LogicCore:
                 f"session {step.session_id!r}: seq {step.seq} needed no revision; nothing to resubmit"
             )
         record = StepRecord.from_bytes(entry.record)
-        hard, soft = self.logic.allowed_masks(record.active)
+        logic = self.logic
+        hard, soft = logic.allowed_masks(record.active)
         safe = hard & soft or hard
         parsed = parse_action(step.action)
         if isinstance(parsed, ParsedAction) and action_space.allows(safe, parsed.action):
@@ -298,7 +307,14 @@ class LogicCore:
             strategy: Strategy = "caller"
         else:
             action, strategy = previous.action, "conservative"
-        decision = previous.model_copy(update={"action": action, "strategy": strategy, "revised": True})
+        # Checked against the constraints of the rules in force now (by name): it reports their version.
+        update = {
+            "action": action,
+            "strategy": strategy,
+            "revised": True,
+            "rules_version": logic.rules.version,
+        }
+        decision = previous.model_copy(update=update)
         replacement = StoredStep(step.seq, digest, entry.record, decision.model_dump_json().encode())
         if not await self.store.replace(key, entry, replacement):
             raise Conflict(f"session {step.session_id!r}: seq {step.seq} changed meanwhile; retry")
@@ -339,6 +355,31 @@ class LogicCore:
             )
         return out
 
+    async def rules(self) -> RuleSetInfo:
+        """The rule set in force."""
+        return self.logic.describe()
+
+    async def reload_rules(self) -> RuleSetInfo:
+        """Read the rule file (``rules_path``) again and put it in force if it is valid; a file that is not
+        raises its :class:`RuleError` (or TooLarge) and the rules in force stay. Compiled off the event loop,
+        swapped in one assignment: steps already deciding finish on the old rules, later ones use the new."""
+        path = self.settings.rules_path
+        try:
+            logic = await asyncio.to_thread(SafetyLogic.from_file, path, self.settings)
+        except GuardError as exc:
+            self.metrics.rules_reloads.labels("rejected").inc()
+            log.error("rules not reloaded, the old ones (%s) stay: %s", self.logic.rules.version, exc.message)
+            raise
+        previous, self.logic = self.logic, logic
+        self.metrics.rules_reloads.labels("reloaded").inc()
+        if previous.rules.version != logic.rules.version:
+            self.metrics.rules_info.remove(previous.rules.version)
+            self.metrics.rules_info.labels(logic.rules.version).set(1)
+        log.info(
+            "rules reloaded from %s: version %s (was %s)", path, logic.rules.version, previous.rules.version
+        )
+        return logic.describe()
+
     async def ready(self) -> bool:
         """Always ready once built (its rules are loaded): without the store it still answers, degraded."""
         return True
@@ -353,7 +394,7 @@ class LogicCore:
 
     # --- internals -----------------------------------------------------------------------------------------
     def _decide(
-        self, step: Step, history: list[StepRecord], order: int | None
+        self, logic: SafetyLogic, step: Step, history: list[StepRecord], order: int | None
     ) -> tuple[Assessment, Decision]:
         started = time.perf_counter()
         association = self.tracker.associate(
@@ -363,7 +404,7 @@ class LogicCore:
             new_id=lambda i: f"t{step.seq}.{i}",
             ego_speed=step.ego.speed,
         )
-        assessment = self.logic.assess(
+        assessment = logic.assess(
             step,
             history,
             order=order,
@@ -384,10 +425,10 @@ class LogicCore:
         self.metrics.replays.inc()
         return LogicResult(Decision.model_validate_json(entry.decision), None, replayed=True, degraded=False)
 
-    def _degraded(self, step: Step, order: int | None) -> LogicResult:
+    def _degraded(self, logic: SafetyLogic, step: Step, order: int | None) -> LogicResult:
         """The store is unreachable: decide without history (n=1) under the conservative policy."""
         self.metrics.degraded.inc()
-        assessment, decision = self._decide(step, [], 1)
+        assessment, decision = self._decide(logic, step, [], 1)
         decision = decision.model_copy(update={"degraded": True})
         verdict = Verdict(step, decision, assessment.hard_allowed, assessment.soft_allowed)
         return LogicResult(decision, verdict, replayed=False, degraded=True)

@@ -6,6 +6,7 @@ tracker; the gateway composes it with revision.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -14,17 +15,28 @@ from typing import Any
 import orjson
 
 from services.core import action_space
-from services.core.domain import ALL_ACTIONS_MASK, Action, ConstraintState, Step, ViolatedConstraint
+from services.core.domain import (
+    ALL_ACTIONS_MASK,
+    Action,
+    ConstraintInfo,
+    ConstraintState,
+    FormulaInfo,
+    RuleSetInfo,
+    Step,
+    ViolatedConstraint,
+)
 from services.core.errors import InvalidInput, RuleError, TooLarge
+from services.core.version import SERVER_VERSION
 from services.logic import features, rss
 from services.logic import vocabulary as vocab
 from services.logic.actions import ParsedAction, Unparseable, parse_action
 from services.logic.features import Observed
 from services.logic.mln import CompiledMLN, Inference, Window
-from services.logic.rules import RuleSet, parse_rules
+from services.logic.rules import RuleSet, allowed_actions, parse_rules
 from services.logic.settings import LogicSettings
 
 _STATIC = vocab.CUE_BIT["static"]
+_COMMENT = re.compile(r"//|#")  # where a rule line's comment starts
 _STATE_MEMO = 4096  # distinct Zhat_t states kept as response objects (see SafetyLogic.constraint_states)
 
 
@@ -178,7 +190,41 @@ class SafetyLogic:
 
     @classmethod
     def from_settings(cls, settings: LogicSettings) -> SafetyLogic:
-        return cls(load_rules(settings.rules_path, settings), settings)
+        return cls.from_file(settings.rules_path, settings)
+
+    @classmethod
+    def from_file(cls, path: Path, settings: LogicSettings) -> SafetyLogic:
+        """The logic over the rule file at ``path``: read, parsed, validated and compiled as a server does
+        at start, on a reload and for ``guardad rules check`` (so all three give the same errors)."""
+        return cls(load_rules(path, settings), settings)
+
+    def describe(self) -> RuleSetInfo:
+        """The rule set as the API lists it: constraints with their allowed actions, formulas with weights."""
+        rules = self.rules
+        return RuleSetInfo(
+            version=rules.version,
+            source=rules.source,
+            server_version=SERVER_VERSION,
+            constraints=tuple(
+                ConstraintInfo(
+                    name=c.name,
+                    hard=c.hard,
+                    threshold=threshold,
+                    allowed=tuple(f"{a.lateral}/{a.longitudinal}" for a in allowed_actions(c.allowed_mask)),
+                    reason=c.reason,
+                    line=c.line,
+                )
+                for c, threshold in zip(self._decls, self._activation, strict=True)
+            ),
+            formulas=tuple(
+                FormulaInfo(
+                    text=_COMMENT.split(f.text, maxsplit=1)[0].strip(),
+                    weight=None if f.hard else f.weight,
+                    line=f.line,
+                )
+                for f in rules.formulas
+            ),
+        )
 
     @property
     def constraint_names(self) -> tuple[str, ...]:

@@ -12,6 +12,7 @@ import grpc.aio
 
 from services.core.errors import InvalidInput
 from services.core.grpc_errors import build_grpc_server
+from services.core.wire import rules_to_proto
 from services.logic.convert import (
     decision_from_proto,
     order_from_proto,
@@ -20,7 +21,7 @@ from services.logic.convert import (
     window_entry_to_proto,
 )
 from services.logic.core import LogicCore
-from services.proto_gen.guardad.v1 import logic_pb2, logic_pb2_grpc
+from services.proto_gen.guardad.v1 import logic_pb2, logic_pb2_grpc, types_pb2
 
 SERVICE_NAME = logic_pb2.DESCRIPTOR.services_by_name["Logic"].full_name
 
@@ -70,6 +71,9 @@ class LogicServicer(logic_pb2_grpc.LogicServicer):
         tenant, session = _required(request.tenant, "tenant"), _required(request.session_id, "session_id")
         entries = await self.core.window(tenant, session)
         return logic_pb2.GetWindowResponse(entries=[window_entry_to_proto(e) for e in entries])
+
+    async def GetRules(self, request: types_pb2.GetRulesRequest, context: Context) -> types_pb2.RuleSetInfo:
+        return rules_to_proto(await self.core.rules())
 
 
 def create_grpc_server(core: LogicCore, address: str) -> tuple[grpc.aio.Server, int]:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from prometheus_client import CollectorRegistry, Counter, Histogram
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
 
 
 class LogicMetrics:
@@ -37,6 +37,18 @@ class LogicMetrics:
             "guardad_logic_window_cache",
             "Steps decided on this process's cached window (hit) or after a store read (miss).",
             ["result"],
+            registry=reg,
+        )
+        self.rules_reloads = Counter(
+            "guardad_logic_rules_reloads",
+            "Rule reloads (SIGHUP, admin endpoint), by outcome: reloaded, or rejected (the old rules stay).",
+            ["outcome"],
+            registry=reg,
+        )
+        self.rules_info = Gauge(
+            "guardad_logic_rules_info",
+            "1 for the version of the rule set in force (replicas on different rules show up side by side).",
+            ["version"],
             registry=reg,
         )
         self.logic_seconds = Histogram(

@@ -7,7 +7,7 @@ from typing import Annotated
 from fastapi import FastAPI, Path, Query
 from pydantic import BaseModel
 
-from services.core.domain import Decision, Step
+from services.core.domain import Decision, RuleSetInfo, Step
 from services.core.errors import InvalidInput
 from services.core.health import DependencyCheck, dependency_up_gauge
 from services.core.rest import BodySizeLimit, add_health_routes, add_metrics_route, install_error_handlers
@@ -54,6 +54,11 @@ def create_app(settings: ServerSettings, core: LogicCore) -> FastAPI:
     dependencies = DependencyCheck(core.dependencies, dependency_up_gauge(core.metrics.registry))
     add_health_routes(app, core.ready, "the rules are not loaded", dependencies)
     add_metrics_route(app, core.metrics.registry, dependencies.refresh)
+
+    @app.get("/v1/logic/rules")
+    async def rules() -> RuleSetInfo:
+        """The rule set in force (reloaded on SIGHUP)."""
+        return await core.rules()
 
     @app.post("/v1/logic/{tenant}/sessions/{session_id}/steps")
     async def update(

@@ -15,5 +15,10 @@ from services.logic.settings import LogicSettings
 async def serve(server: ServerSettings) -> None:
     core = LogicCore.from_settings(LogicSettings())
     await serve_rest_and_grpc(
-        "logic", server, create_app(server, core), partial(create_grpc_server, core), core.close
+        "logic",
+        server,
+        create_app(server, core),
+        partial(create_grpc_server, core),
+        core.close,
+        reload=core.reload_rules,
     )

@@ -1,12 +1,20 @@
-"""The guardad CLI's check and replay, in process and against a real server (through the client)."""
+"""The guardad CLI's check and replay, in process and against a real server (through the client), and rules
+check."""
 
 from __future__ import annotations
 
 import asyncio
+import hashlib
 import json
 import sys
 from pathlib import Path
 
+import pytest
+
+from services.core.errors import RuleError
+from services.logic.core import LogicCore
+from services.logic.engine import SafetyLogic
+from services.logic.settings import DEFAULT_RULES, LogicSettings
 from tests.gateway.conftest import KEYS
 
 STEP = {
@@ -59,3 +67,24 @@ async def test_replay_against_a_server(live_server: str, tmp_path: Path) -> None
     results = [json.loads(line) for line in out.splitlines()]
     assert rc == 1 and [r.get("seq") for r in results[:2]] == [1, 2]
     assert results[2]["line"] == 3 and results[3]["error"] == "Conflict"
+
+
+async def test_rules_check_validates_offline_with_the_servers_errors(tmp_path: Path) -> None:
+    rc, out, _ = await _run("rules", "check", str(DEFAULT_RULES))
+    version = hashlib.sha256(DEFAULT_RULES.read_bytes()).hexdigest()[:16]
+    assert rc == 0 and out.strip() == (
+        f"{DEFAULT_RULES}: ok, rules_version {version}: 20 constraints (15 hard), 55 formulas"
+    )
+    rc, out, _ = await _run("rules", "check", "--json", str(DEFAULT_RULES))
+    listed = SafetyLogic.from_settings(LogicSettings()).describe()
+    assert rc == 0 and json.loads(out) == listed.model_dump(mode="json")  # as GET /v1/rules lists it
+
+    bad = tmp_path / "bad.mln"
+    bad.write_text(DEFAULT_RULES.read_text(encoding="utf-8") + "\nSolid_Red_Lite => stop_for_red.\n")
+    rc, out, err = await _run("rules", "check", str(bad))
+    with pytest.raises(RuleError) as server:  # what the server raises, at start or on a reload
+        LogicCore.from_settings(LogicSettings(rules_path=bad))
+    assert rc == 1 and out == "" and err.strip() == f"guardad: RuleError: {server.value.message}"
+    assert f"{bad}:" in err and "unknown predicate 'Solid_Red_Lite'" in err
+    rc, _, err = await _run("rules", "check", str(tmp_path / "missing.mln"))
+    assert rc == 1 and "cannot read the rule file" in err

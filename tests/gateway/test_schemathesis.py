@@ -51,7 +51,10 @@ def test_every_operation_is_covered_and_documents_its_errors() -> None:
         "POST /v1/sessions/{session_id}:reset",
         "GET /health/live",
         "GET /health/ready",
+        "GET /health/deps",
         "GET /metrics",
+        "GET /v1/rules",
+        "POST /v1/rules:reload",
     }
     spec = APP.openapi()
     for path, item in spec["paths"].items():

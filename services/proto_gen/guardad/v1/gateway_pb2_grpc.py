@@ -4,6 +4,7 @@ import grpc
 import warnings
 
 from services.proto_gen.guardad.v1 import gateway_pb2 as guardad_dot_v1_dot_gateway__pb2
+from services.proto_gen.guardad.v1 import types_pb2 as guardad_dot_v1_dot_types__pb2
 
 GRPC_GENERATED_VERSION = '1.86.0'
 GRPC_VERSION = grpc.__version__
@@ -54,6 +55,11 @@ class GuardStub:
                 request_serializer=guardad_dot_v1_dot_gateway__pb2.CheckRequest.SerializeToString,
                 response_deserializer=guardad_dot_v1_dot_gateway__pb2.CheckResponse.FromString,
                 _registered_method=True)
+        self.GetRules = channel.unary_unary(
+                '/guardad.v1.Guard/GetRules',
+                request_serializer=guardad_dot_v1_dot_types__pb2.GetRulesRequest.SerializeToString,
+                response_deserializer=guardad_dot_v1_dot_types__pb2.RuleSetInfo.FromString,
+                _registered_method=True)
 
 
 class GuardServicer:
@@ -87,6 +93,13 @@ class GuardServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def GetRules(self, request, context):
+        """The rule set in force: its version, constraints and formulas with their weights (any tenant's key).
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_GuardServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -109,6 +122,11 @@ def add_GuardServicer_to_server(servicer, server):
                     servicer.StreamSession,
                     request_deserializer=guardad_dot_v1_dot_gateway__pb2.CheckRequest.FromString,
                     response_serializer=guardad_dot_v1_dot_gateway__pb2.CheckResponse.SerializeToString,
+            ),
+            'GetRules': grpc.unary_unary_rpc_method_handler(
+                    servicer.GetRules,
+                    request_deserializer=guardad_dot_v1_dot_types__pb2.GetRulesRequest.FromString,
+                    response_serializer=guardad_dot_v1_dot_types__pb2.RuleSetInfo.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -219,6 +237,33 @@ class Guard:
             '/guardad.v1.Guard/StreamSession',
             guardad_dot_v1_dot_gateway__pb2.CheckRequest.SerializeToString,
             guardad_dot_v1_dot_gateway__pb2.CheckResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def GetRules(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/guardad.v1.Guard/GetRules',
+            guardad_dot_v1_dot_types__pb2.GetRulesRequest.SerializeToString,
+            guardad_dot_v1_dot_types__pb2.RuleSetInfo.FromString,
             options,
             channel_credentials,
             insecure,

@@ -6,6 +6,7 @@ The public API of the GuardAD gateway: one decision step in, a safe action out."
 from collections import abc as _abc
 from grpc import aio as _aio
 from services.proto_gen.guardad.v1 import gateway_pb2 as _gateway_pb2
+from services.proto_gen.guardad.v1 import types_pb2 as _types_pb2
 import abc as _abc_1
 import grpc as _grpc
 import sys
@@ -39,6 +40,8 @@ class GuardStub:
     """Forget a session's window."""
     StreamSession: _grpc.StreamStreamMultiCallable[_gateway_pb2.CheckRequest, _gateway_pb2.CheckResponse]
     """One vehicle session: steps in, decisions out, in order. A failed step ends the stream with its status."""
+    GetRules: _grpc.UnaryUnaryMultiCallable[_types_pb2.GetRulesRequest, _types_pb2.RuleSetInfo]
+    """The rule set in force: its version, constraints and formulas with their weights (any tenant's key)."""
 
 @_typing.type_check_only
 class GuardAsyncStub(GuardStub):
@@ -51,6 +54,8 @@ class GuardAsyncStub(GuardStub):
     """Forget a session's window."""
     StreamSession: _aio.StreamStreamMultiCallable[_gateway_pb2.CheckRequest, _gateway_pb2.CheckResponse]  # type: ignore[assignment]
     """One vehicle session: steps in, decisions out, in order. A failed step ends the stream with its status."""
+    GetRules: _aio.UnaryUnaryMultiCallable[_types_pb2.GetRulesRequest, _types_pb2.RuleSetInfo]  # type: ignore[assignment]
+    """The rule set in force: its version, constraints and formulas with their weights (any tenant's key)."""
 
 class GuardServicer(metaclass=_abc_1.ABCMeta):
     @_abc_1.abstractmethod
@@ -84,5 +89,13 @@ class GuardServicer(metaclass=_abc_1.ABCMeta):
         context: _ServicerContext,
     ) -> _typing.Union[_abc.Iterator[_gateway_pb2.CheckResponse], _abc.AsyncIterator[_gateway_pb2.CheckResponse]]:
         """One vehicle session: steps in, decisions out, in order. A failed step ends the stream with its status."""
+
+    @_abc_1.abstractmethod
+    def GetRules(
+        self,
+        request: _types_pb2.GetRulesRequest,
+        context: _ServicerContext,
+    ) -> _typing.Union[_types_pb2.RuleSetInfo, _abc.Awaitable[_types_pb2.RuleSetInfo]]:
+        """The rule set in force: its version, constraints and formulas with their weights (any tenant's key)."""
 
 def add_GuardServicer_to_server(servicer: GuardServicer, server: _typing.Union[_grpc.Server, _aio.Server]) -> None: ...

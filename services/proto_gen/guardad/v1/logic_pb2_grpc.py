@@ -4,6 +4,7 @@ import grpc
 import warnings
 
 from services.proto_gen.guardad.v1 import logic_pb2 as guardad_dot_v1_dot_logic__pb2
+from services.proto_gen.guardad.v1 import types_pb2 as guardad_dot_v1_dot_types__pb2
 
 GRPC_GENERATED_VERSION = '1.86.0'
 GRPC_VERSION = grpc.__version__
@@ -59,6 +60,11 @@ class LogicStub:
                 request_serializer=guardad_dot_v1_dot_logic__pb2.UpdateRequest.SerializeToString,
                 response_deserializer=guardad_dot_v1_dot_logic__pb2.UpdateResponse.FromString,
                 _registered_method=True)
+        self.GetRules = channel.unary_unary(
+                '/guardad.v1.Logic/GetRules',
+                request_serializer=guardad_dot_v1_dot_types__pb2.GetRulesRequest.SerializeToString,
+                response_deserializer=guardad_dot_v1_dot_types__pb2.RuleSetInfo.FromString,
+                _registered_method=True)
 
 
 class LogicServicer:
@@ -99,6 +105,13 @@ class LogicServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def GetRules(self, request, context):
+        """The rule set in force (reloaded on SIGHUP to the logic process).
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_LogicServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -126,6 +139,11 @@ def add_LogicServicer_to_server(servicer, server):
                     servicer.Resubmit,
                     request_deserializer=guardad_dot_v1_dot_logic__pb2.UpdateRequest.FromString,
                     response_serializer=guardad_dot_v1_dot_logic__pb2.UpdateResponse.SerializeToString,
+            ),
+            'GetRules': grpc.unary_unary_rpc_method_handler(
+                    servicer.GetRules,
+                    request_deserializer=guardad_dot_v1_dot_types__pb2.GetRulesRequest.FromString,
+                    response_serializer=guardad_dot_v1_dot_types__pb2.RuleSetInfo.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -263,6 +281,33 @@ class Logic:
             '/guardad.v1.Logic/Resubmit',
             guardad_dot_v1_dot_logic__pb2.UpdateRequest.SerializeToString,
             guardad_dot_v1_dot_logic__pb2.UpdateResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def GetRules(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/guardad.v1.Logic/GetRules',
+            guardad_dot_v1_dot_types__pb2.GetRulesRequest.SerializeToString,
+            guardad_dot_v1_dot_types__pb2.RuleSetInfo.FromString,
             options,
             channel_credentials,
             insecure,

@@ -6,6 +6,7 @@ The logic-state service: decides steps against each session's window."""
 from collections import abc as _abc
 from grpc import aio as _aio
 from services.proto_gen.guardad.v1 import logic_pb2 as _logic_pb2
+from services.proto_gen.guardad.v1 import types_pb2 as _types_pb2
 import abc as _abc_1
 import grpc as _grpc
 import sys
@@ -41,6 +42,8 @@ class LogicStub:
     """Replace the stored decision of a step (the gateway's revised one), so a retry returns it."""
     Resubmit: _grpc.UnaryUnaryMultiCallable[_logic_pb2.UpdateRequest, _logic_pb2.UpdateResponse]
     """Caller-side re-query: the caller's own revised action for a seq answered with a violation."""
+    GetRules: _grpc.UnaryUnaryMultiCallable[_types_pb2.GetRulesRequest, _types_pb2.RuleSetInfo]
+    """The rule set in force (reloaded on SIGHUP to the logic process)."""
 
 @_typing.type_check_only
 class LogicAsyncStub(LogicStub):
@@ -55,6 +58,8 @@ class LogicAsyncStub(LogicStub):
     """Replace the stored decision of a step (the gateway's revised one), so a retry returns it."""
     Resubmit: _aio.UnaryUnaryMultiCallable[_logic_pb2.UpdateRequest, _logic_pb2.UpdateResponse]  # type: ignore[assignment]
     """Caller-side re-query: the caller's own revised action for a seq answered with a violation."""
+    GetRules: _aio.UnaryUnaryMultiCallable[_types_pb2.GetRulesRequest, _types_pb2.RuleSetInfo]  # type: ignore[assignment]
+    """The rule set in force (reloaded on SIGHUP to the logic process)."""
 
 class LogicServicer(metaclass=_abc_1.ABCMeta):
     @_abc_1.abstractmethod
@@ -96,5 +101,13 @@ class LogicServicer(metaclass=_abc_1.ABCMeta):
         context: _ServicerContext,
     ) -> _typing.Union[_logic_pb2.UpdateResponse, _abc.Awaitable[_logic_pb2.UpdateResponse]]:
         """Caller-side re-query: the caller's own revised action for a seq answered with a violation."""
+
+    @_abc_1.abstractmethod
+    def GetRules(
+        self,
+        request: _types_pb2.GetRulesRequest,
+        context: _ServicerContext,
+    ) -> _typing.Union[_types_pb2.RuleSetInfo, _abc.Awaitable[_types_pb2.RuleSetInfo]]:
+        """The rule set in force (reloaded on SIGHUP to the logic process)."""
 
 def add_LogicServicer_to_server(servicer: LogicServicer, server: _typing.Union[_grpc.Server, _aio.Server]) -> None: ...
