@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 from pathlib import Path
+from typing import Any
 
 from services.logic.rules import rules_version
 from services.logic.settings import DEFAULT_RULES, LogicSettings
@@ -26,7 +27,7 @@ async def test_reloads_under_load_fail_nothing_and_mix_no_decision(tmp_path: Pat
     path.write_text(RULES_A, encoding="utf-8")
     url, prefix = ensure_redis_url(), unique_prefix()
     logic = LogicSettings(store="redis", redis_url=url, redis_prefix=prefix, rules_path=path)
-    decisions: list[dict[str, object]] = []
+    decisions: list[dict[str, Any]] = []
     statuses: list[int] = []
     reloads: list[tuple[str, int, str]] = []  # (what was written, status, version answered)
     try:
@@ -64,11 +65,11 @@ async def test_reloads_under_load_fail_nothing_and_mix_no_decision(tmp_path: Pat
     versions = {d["rules_version"] for d in decisions}
     assert versions == set(REASON), "both rule sets decided steps"
     for d in decisions:
-        reasons = {v["reason"] for v in d["violated"] if v["constraint"] == "stop_for_red"}  # type: ignore[attr-defined]
+        reasons = {v["reason"] for v in d["violated"] if v["constraint"] == "stop_for_red"}
         if d["violation"]:
             # A decision is one rule set's: the reason (and prompt) are those of the version it reports.
-            assert reasons == {REASON[d["rules_version"]]}, d  # type: ignore[index]
-            assert REASON[d["rules_version"]] in str(d["prompt"])  # type: ignore[index]
-    assert sum(d["violation"] for d in decisions) == VEHICLES * STEPS // 2  # type: ignore[misc]
+            assert reasons == {REASON[d["rules_version"]]}, d
+            assert REASON[d["rules_version"]] in str(d["prompt"])
+    assert sum(d["violation"] for d in decisions) == VEHICLES * STEPS // 2
     last = next(w for w, _, _ in reversed(reloads) if w != "bad")
     assert final["version"] == rules_version(RULES_A if last == "A" else RULES_B)

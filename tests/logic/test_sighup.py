@@ -15,7 +15,7 @@ import httpx
 
 from services.logic.rules import rules_version
 from services.logic.settings import DEFAULT_RULES
-from tests.redis_server import free_port
+from tests.redis_server import ensure_redis_url, free_port, unique_prefix
 
 RULES_A = DEFAULT_RULES.read_text(encoding="utf-8")
 RULES_B = RULES_A.replace('"Red light detected."', '"Red light (rule set B)."')
@@ -79,3 +79,61 @@ async def test_sighup_reloads_the_rules_of_a_running_server(tmp_path: Path) -> N
         _, err = proc.communicate(timeout=30)
     log = err.decode()
     assert "rules reloaded" in log and "rules not reloaded" in log and "Solid_Red_Lite" in log
+
+
+async def test_sighup_to_a_multi_worker_server_reloads_every_worker(tmp_path: Path) -> None:
+    """The parent passes SIGHUP to each worker (before, it ended the server): every worker then answers B."""
+    path = tmp_path / "rules.mln"
+    path.write_text(RULES_A, encoding="utf-8")
+    port = free_port()
+    env = {
+        **os.environ,
+        "GUARDAD_PORT": str(port),
+        "GUARDAD_GRPC_PORT": str(free_port()),
+        "GUARDAD_WORKERS": "2",
+        "GUARDAD_LOGIC_STORE": "redis",
+        "GUARDAD_LOGIC_REDIS_URL": ensure_redis_url(),
+        "GUARDAD_LOGIC_REDIS_PREFIX": unique_prefix(),
+        "GUARDAD_LOGIC_RULES_PATH": str(path),
+    }
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "clients.cli", "serve", "logic"],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    # A fresh connection per request, so requests spread over both workers (SO_REUSEPORT).
+    fresh = httpx.Limits(max_keepalive_connections=0)
+    try:
+        async with httpx.AsyncClient(
+            base_url=f"http://127.0.0.1:{port}", timeout=5.0, limits=fresh
+        ) as client:
+
+            async def versions(n: int) -> set[str]:
+                return {(await client.get("/v1/logic/rules")).json()["version"] for _ in range(n)}
+
+            deadline = time.monotonic() + 90
+            while time.monotonic() < deadline:
+                try:
+                    if await versions(8) == {rules_version(RULES_A)}:
+                        break
+                except httpx.TransportError:
+                    pass
+                assert proc.poll() is None, "the server exited"
+                await asyncio.sleep(0.2)
+            await asyncio.sleep(2.0)  # both workers up (each one binds the port when it is ready)
+            path.write_text(RULES_B, encoding="utf-8")
+            proc.send_signal(signal.SIGHUP)
+            deadline = time.monotonic() + 20
+            seen: set[str] = set()
+            while time.monotonic() < deadline:
+                seen = await versions(24)
+                if seen == {rules_version(RULES_B)}:
+                    break
+                await asyncio.sleep(0.2)
+            assert seen == {rules_version(RULES_B)}
+            assert proc.poll() is None
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+    assert proc.returncode == 0
