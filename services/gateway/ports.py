@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Protocol
 
-from services.core.domain import Step
+from services.core.domain import RuleSetInfo, Step
 from services.logic.core import Finalize, LogicResult
 from services.perception import PerceptionCore, PerceptionResult
 from services.revision.core import RevisionRequest, RevisionResult
@@ -19,7 +19,13 @@ class LogicPort(Protocol):
 
     async def reset(self, tenant: str, session_id: str) -> bool: ...
 
+    async def rules(self) -> RuleSetInfo: ...
+
+    async def reload_rules(self) -> RuleSetInfo: ...
+
     async def ready(self) -> bool: ...
+
+    async def dependencies(self) -> dict[str, bool]: ...
 
     async def close(self) -> None: ...
 
@@ -29,6 +35,8 @@ class RevisionPort(Protocol):
 
     async def ready(self) -> bool: ...
 
+    async def dependencies(self) -> dict[str, bool]: ...
+
     async def close(self) -> None: ...
 
 
@@ -36,6 +44,8 @@ class PerceptionPort(Protocol):
     async def detect(self, image_bytes: bytes) -> PerceptionResult: ...
 
     async def ready(self) -> bool: ...
+
+    async def dependencies(self) -> dict[str, bool]: ...
 
     async def close(self) -> None: ...
 
@@ -51,6 +61,9 @@ class LocalPerception:
 
     async def ready(self) -> bool:
         return self.core.ready
+
+    async def dependencies(self) -> dict[str, bool]:
+        return {}
 
     async def close(self) -> None:
         await self.core.close()
