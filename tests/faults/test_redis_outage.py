@@ -20,7 +20,9 @@ SESSIONS = 5
 
 async def test_redis_killed_and_restarted_under_load() -> None:
     with RedisServer() as redis:
-        logic = LogicSettings(store="redis", redis_url=redis.url, redis_timeout_s=0.05)
+        # The default timeout: a killed Redis refuses connections at once, so the outage shows without a short
+        # timeout, and a short one makes a loaded machine's slow replies after the restart look like a relapse.
+        logic = LogicSettings(store="redis", redis_url=redis.url, redis_timeout_s=0.2)
         async with gateway(logic=logic) as (client, _core):
             answers: list[tuple[float, int, bool]] = []  # (sent at, status, degraded)
             stop = asyncio.Event()
@@ -70,7 +72,9 @@ async def test_the_gateway_stays_ready_while_redis_is_down() -> None:
     """Readiness is whether the process can answer, and without Redis it can (degraded): REST readiness and
     gRPC health stay up through the outage, while /health/deps and guardad_dependency_up report Redis down."""
     with RedisServer() as redis:
-        logic = LogicSettings(store="redis", redis_url=redis.url, redis_timeout_s=0.05)
+        # The default timeout: a killed Redis refuses connections at once, so the outage shows without a short
+        # timeout, and a short one makes a loaded machine's slow replies after the restart look like a relapse.
+        logic = LogicSettings(store="redis", redis_url=redis.url, redis_timeout_s=0.2)
         async with gateway(logic=logic) as (client, core):
             server, port = create_grpc_server(core, "127.0.0.1:0")
             await server.start()
