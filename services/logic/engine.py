@@ -396,7 +396,7 @@ class SafetyLogic:
                 standing = self.thresholds.static
                 if before is not None and before.cues & _STATIC:
                     standing = max(standing, self.settings.static_release_mps)
-                # With the physics cues, the entity's motion along the path (relative_motion) comes with it.
+                # With the physics cues, the entity's motion along the path comes with it (one projection for both).
                 moving = standing if physics else None
                 observed, motion = features.observe_with_motion(
                     entity, track, step.ego, self.thresholds, velocity, standing, moving

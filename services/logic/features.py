@@ -238,8 +238,10 @@ def observe_with_motion(
     static_mps: float | None = None,
     motion_static_mps: float | None = None,
 ) -> tuple[Observed, rss.Relative | None]:
-    """:func:`observe`, and with ``motion_static_mps`` given also :func:`relative_motion` of the entity (with
-    that as its ``static_mps``; else None): one projection onto the path serves both, as the engine needs."""
+    """:func:`observe`, and with ``motion_static_mps`` given also the entity's motion for the physics cues (else
+    None): its place along the ego's path (s ahead, d to the left) and its ground velocity along and across the
+    path, with a ground speed below ``motion_static_mps`` taken as standing; known when its position, its motion
+    and the ego speed are. One projection onto the path serves both."""
     vel = entity.velocity if entity.velocity is not None else velocity
     cues = _EXISTS if vel is not None else _EXISTS | _UNKNOWN_MOTION
     ttc: float | None = None
@@ -262,7 +264,7 @@ def observe_with_motion(
         if vel is not None:
             vx, vy = vel
             if motion_static_mps is not None and ego.speed is not None:
-                # As relative_motion has it (its own test of standing, on the squared ground speed).
+                # Standing for the physics on its own threshold (the squared ground speed, no hypot).
                 mx, my = vx + ego.speed, vy
                 if mx * mx + my * my < motion_static_mps * motion_static_mps:
                     motion = rss.Relative(s, d, 0.0, 0.0)
@@ -325,23 +327,6 @@ def _frenet(path: _Path | None, x: float, y: float) -> tuple[float, float, float
     if s < 0.0:  # behind the ego: the path starts at the ego, so its own frame is the right one
         return x, y, 1.0, 0.0
     return s, d, tx, ty
-
-
-def relative_motion(
-    entity: Entity, ego: EgoState, velocity: tuple[float, float] | None = None, static_mps: float = 0.0
-) -> rss.Relative | None:
-    """An entity along the ego's path with its ground velocity along and across it, when its position, its
-    motion and the ego speed are known (what the physics cues need). A ground speed below ``static_mps`` is
-    taken as standing (the Static cue's threshold)."""
-    vel = entity.velocity if entity.velocity is not None else velocity
-    if entity.position is None or vel is None or ego.speed is None:
-        return None
-    x, y = entity.position
-    s, d, tx, ty = _frenet(_path(ego.path) if ego.path is not None else None, x, y)
-    gx, gy = vel[0] + ego.speed, vel[1]
-    if gx * gx + gy * gy < static_mps * static_mps:
-        return rss.Relative(s, d, 0.0, 0.0)
-    return rss.Relative(s, d, gx * tx + gy * ty, -ty * gx + tx * gy)
 
 
 @dataclass(frozen=True, slots=True)

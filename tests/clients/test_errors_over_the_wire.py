@@ -7,7 +7,7 @@ from __future__ import annotations
 import asyncio
 import time
 from collections import Counter
-from collections.abc import AsyncIterator, Awaitable, Callable
+from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from typing import Any
 
@@ -31,6 +31,7 @@ from services.gateway.grpc_service import SERVICE_NAME, GuardServicer
 from services.gateway.rest import create_app
 from services.proto_gen.guardad.v1 import gateway_pb2, gateway_pb2_grpc
 from tests.gateway.conftest import KEYS, free_port, make_core
+from tests.grpc_calls import Calls
 
 META = (("authorization", f"Bearer {KEYS['acme']}"),)
 
@@ -46,21 +47,6 @@ def _step(seq: int, entities: int = 0, cls: str = "car", session: str = "w1") ->
 
 
 TOO_LARGE = _step(1, entities=9)  # the test logic allows 8 entities per step
-
-
-class Calls(grpc.aio.ServerInterceptor):
-    """Counts the calls that reach the server, by method name."""
-
-    def __init__(self) -> None:
-        self.count: Counter[str] = Counter()
-
-    async def intercept_service(
-        self,
-        continuation: Callable[[grpc.HandlerCallDetails], Awaitable[Any]],
-        details: grpc.HandlerCallDetails,
-    ) -> Any:
-        self.count[details.method.rsplit("/", 1)[-1]] += 1
-        return await continuation(details)
 
 
 @asynccontextmanager

@@ -6,9 +6,8 @@ from __future__ import annotations
 
 import time
 from collections import Counter
-from collections.abc import AsyncIterator, Awaitable, Callable
+from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
-from typing import Any
 
 import grpc
 import grpc.aio
@@ -24,6 +23,7 @@ from services.logic.grpc_service import SERVICE_NAME, LogicServicer
 from services.logic.settings import LogicSettings
 from services.logic.store import MemoryWindowStore
 from services.proto_gen.guardad.v1 import logic_pb2_grpc
+from tests.grpc_calls import Calls
 
 LOGIC = SafetyLogic.from_settings(LogicSettings(max_entities=2))
 
@@ -38,19 +38,6 @@ def _step(seq: int, entities: int = 0) -> Step:
             "entities": [{"class": "car", "region": "left"} for _ in range(entities)],
         }
     )
-
-
-class Calls(grpc.aio.ServerInterceptor):
-    def __init__(self) -> None:
-        self.count: Counter[str] = Counter()
-
-    async def intercept_service(
-        self,
-        continuation: Callable[[grpc.HandlerCallDetails], Awaitable[Any]],
-        details: grpc.HandlerCallDetails,
-    ) -> Any:
-        self.count[details.method.rsplit("/", 1)[-1]] += 1
-        return await continuation(details)
 
 
 class LimitedOnce(LogicCore):

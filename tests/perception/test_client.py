@@ -3,10 +3,8 @@ over the byte limit comes back as TooLarge (OUT_OF_RANGE with reason TOO_LARGE) 
 
 from __future__ import annotations
 
-from collections import Counter
-from collections.abc import Awaitable, Callable
 from types import SimpleNamespace
-from typing import Any, cast
+from typing import cast
 
 import grpc
 import grpc.aio
@@ -19,19 +17,7 @@ from services.perception.core import Detector, PerceptionCore
 from services.perception.grpc_service import SERVICE_NAME, PerceptionServicer
 from services.perception.settings import PerceptionSettings
 from services.proto_gen.guardad.v1 import perception_pb2_grpc
-
-
-class Calls(grpc.aio.ServerInterceptor):
-    def __init__(self) -> None:
-        self.count: Counter[str] = Counter()
-
-    async def intercept_service(
-        self,
-        continuation: Callable[[grpc.HandlerCallDetails], Awaitable[Any]],
-        details: grpc.HandlerCallDetails,
-    ) -> Any:
-        self.count[details.method.rsplit("/", 1)[-1]] += 1
-        return await continuation(details)
+from tests.grpc_calls import Calls
 
 
 async def test_a_too_large_frame_is_too_large_and_sent_once() -> None:
