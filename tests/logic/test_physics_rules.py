@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import pytest
 
-from services.core.domain import Action, Lateral, Longitudinal, Step
+from services.core.domain import Action, EgoState, Lateral, Longitudinal, Step
 from services.logic import rss
 from services.logic import vocabulary as vocab
 from services.logic.engine import Assessment, SafetyLogic, StepRecord, fallback_action
@@ -391,3 +391,29 @@ def test_a_vanished_pedestrian_holds_the_ego_where_it_was_to_be_yielded_to() -> 
     assert "yield_to_vru" in {v.constraint for v in yielded.violated}
     missed = LOGIC.assess(_step(1, 1.0, [], 14.0, "keep"), [yielded.record])
     assert "yield_to_vru" in {v.constraint for v in missed.violated}
+
+
+def test_a_pedestrian_seen_again_is_judged_on_what_is_seen() -> None:
+    # Walking along the kerb 2 m to the right, the ego passing at 13.9 m/s, 10 Hz: one noisy velocity (0.6 m/s
+    # towards the path) predicts a meeting the ego can no longer stop for, so it is yielded to. Seen again a
+    # step later walking away from the path, it is no hazard: a yield holds for a VRU that vanished from view
+    # (the test above), not for one whose motion is seen to take it out of the way.
+    noisy = {"id": "p", "class": "pedestrian", "position": [10.1, -2.0], "velocity": [-12.5, 0.6]}
+    yielded = LOGIC.assess(_step(0, 0.0, [noisy], 13.9, "keep"), [])
+    assert "yield_to_vru" in {v.constraint for v in yielded.violated}
+    seen = {**noisy, "position": [8.7, -2.1], "velocity": [-12.5, -0.3]}
+    again = LOGIC.assess(_step(1, 0.1, [seen], 13.9, "keep"), [yielded.record])
+    assert not again.violation, [(v.constraint, v.because) for v in again.violated]
+
+
+def test_a_pedestrian_that_cannot_reach_the_path_before_the_ego_has_passed_is_no_yield() -> None:
+    # 5.3 m ahead and 2.6 m to the right, walking towards the path at 0.6 m/s, the ego at 13 m/s: the ego has
+    # passed it in 0.4 s, before it could be in the ego's lane (about 2 s away): crossing close ahead near
+    # the path, but no meeting, so no yield.
+    # At 10 Hz (a 0.1 s horizon) every action is RSS-safe for it.
+    walker = {"id": "p", "class": "pedestrian", "position": [5.3, -2.6], "velocity": [-11.6, 0.6]}
+    step = _step(0, 0.0, [walker], 13.0, "keep").model_copy(update={"ego": EgoState(speed=13.0, horizon_s=0.1)})
+    a = LOGIC.assess(step, [])
+    cues = _cue_names(a, 0)
+    assert "crossing" in cues and "conflict" not in cues
+    assert not a.violation, [(v.constraint, v.because) for v in a.violated]
