@@ -412,7 +412,9 @@ def test_a_pedestrian_that_cannot_reach_the_path_before_the_ego_has_passed_is_no
     # the path, but no meeting, so no yield.
     # At 10 Hz (a 0.1 s horizon) every action is RSS-safe for it.
     walker = {"id": "p", "class": "pedestrian", "position": [5.3, -2.6], "velocity": [-11.6, 0.6]}
-    step = _step(0, 0.0, [walker], 13.0, "keep").model_copy(update={"ego": EgoState(speed=13.0, horizon_s=0.1)})
+    step = _step(0, 0.0, [walker], 13.0, "keep").model_copy(
+        update={"ego": EgoState(speed=13.0, horizon_s=0.1)}
+    )
     a = LOGIC.assess(step, [])
     cues = _cue_names(a, 0)
     assert "crossing" in cues and "conflict" not in cues
