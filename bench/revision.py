@@ -16,8 +16,8 @@ from pathlib import Path
 from typing import Any
 
 from bench.common import machine, summary_us, write
+from services.core.actions import ParsedAction
 from services.core.domain import Step
-from services.logic.actions import ParsedAction
 from services.logic.engine import SafetyLogic
 from services.logic.settings import LogicSettings
 from services.revision.core import RevisionCore, RevisionRequest

@@ -74,6 +74,13 @@ def closest_allowed(mask: int, base: Action | None) -> Action:
     return most_conservative(mask, base)
 
 
+def safe_mask(hard_allowed: int, soft_allowed: int) -> int:
+    """The actions a final answer may take: those every active hard constraint allows and, where that leaves
+    any, every active soft one too (hard & soft when non-empty, else hard)."""
+    both = hard_allowed & soft_allowed
+    return both if both else hard_allowed
+
+
 FallbackPolicy = Literal["closest", "most_conservative"]
 
 

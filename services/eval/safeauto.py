@@ -27,6 +27,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
+from services.core.actions import ParsedAction, parse_action
 from services.core.domain import (
     Action,
     Environment,
@@ -37,9 +38,8 @@ from services.core.domain import (
     TrafficLight,
     ViolatedConstraint,
 )
+from services.core.fallback import decided
 from services.gateway.schema import CheckOptions, CheckResponse
-from services.logic.actions import ParsedAction, parse_action
-from services.revision.fallback import decided
 
 SPEEDS: tuple[Longitudinal, ...] = (
     Longitudinal.KEEP,  # DriveLM "Normal"

@@ -16,6 +16,7 @@ from collections.abc import Sequence
 
 from services.core.domain import Decision, Environment, RuleSetInfo, Step
 from services.core.errors import GuardError, InvalidInput, TooLarge
+from services.core.fallback import decided
 from services.gateway.auth import ApiKeyAuth
 from services.gateway.inspector import Inspector
 from services.gateway.metrics import GatewayMetrics
@@ -26,7 +27,6 @@ from services.gateway.settings import GatewaySettings
 from services.logic.core import Verdict
 from services.perception import PerceptionResult
 from services.revision.core import RevisionRequest
-from services.revision.fallback import decided
 
 audit_log = logging.getLogger("guardad.audit")
 

@@ -1,64 +1,25 @@
 """The logic-state service over gRPC, behind the same calls as :class:`~services.logic.core.LogicCore`.
 
 Used by the gateway in remote mode. Every call has a timeout; an unreachable service raises NotReady, and
-the service's own errors come back as the same taxonomy (decoded from the status details by
-:func:`services.core.error_details.error_from_rpc`, the decoder every client shares). ``finalize`` runs here, between ``Update`` and a
-``Commit`` of the final decision, so an identical retry gets the revised answer.
+the service's own errors come back as the same taxonomy (:mod:`services.core.remote`). ``finalize`` runs
+here, between ``Update`` and a ``Commit`` of the final decision, so an identical retry gets the revised answer.
 """
 
 from __future__ import annotations
-
-import asyncio
-import time
-from collections.abc import Awaitable, Callable
-from typing import TypeVar
 
 import grpc
 import grpc.aio
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
-from services.core import errors
 from services.core.domain import RuleSetInfo, Step
-from services.core.error_details import error_from_rpc
 from services.core.errors import Conflict
+from services.core.remote import call_with_retry, remote_error
 from services.core.wire import rules_from_proto
 from services.logic.convert import decision_to_proto, step_to_proto, update_response_from_proto
 from services.logic.core import Finalize, LogicResult
 from services.proto_gen.guardad.v1 import logic_pb2, logic_pb2_grpc, types_pb2
 
-T = TypeVar("T")
 SERVICE_NAME = logic_pb2.DESCRIPTOR.services_by_name["Logic"].full_name
-
-
-def remote_error(exc: grpc.aio.AioRpcError, service: str) -> errors.GuardError:
-    """A remote service's status as the shared taxonomy, read from its details (the one table of
-    :mod:`services.core.errors`); a service that cannot be reached or answer in time is NotReady here."""
-    error = error_from_rpc(exc)
-    if isinstance(error, errors.NotReady | errors.DeadlineExceeded):
-        return errors.NotReady(f"the {service} service is unavailable ({exc.code().name}): {error.message}")
-    return error
-
-
-async def call_with_retry(call: Callable[[float], Awaitable[T]], timeout_s: float, service: str) -> T:
-    """One call, retried once when the table calls its error retryable (unavailable, rate limited: never a
-    too-large or invalid request), after the server's RetryInfo if it sent one, while at least half of the
-    time budget is left after that wait (the calls are idempotent: an identical retry of a step returns the
-    stored decision). Never longer than ``timeout_s``."""
-    deadline = time.monotonic() + timeout_s
-    try:
-        return await call(timeout_s)
-    except grpc.aio.AioRpcError as exc:
-        error = error_from_rpc(exc)
-        wait = error.retry_after_s if isinstance(error, errors.RateLimited) else None
-        left = deadline - time.monotonic() - (wait or 0.0)
-        if not error.retryable or left < timeout_s / 2:
-            raise remote_error(exc, service) from None
-    if wait:
-        await asyncio.sleep(wait)
-    try:
-        return await call(deadline - time.monotonic())
-    except grpc.aio.AioRpcError as exc:
-        raise remote_error(exc, service) from None
 
 
 class GrpcLogicClient:

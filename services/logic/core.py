@@ -17,7 +17,7 @@ from dataclasses import dataclass, replace
 from services.core import action_space
 from services.core.domain import Action, Decision, RuleSetInfo, Step, Strategy
 from services.core.errors import Conflict, GuardError, InvalidInput, NotFound, NotReady
-from services.logic.actions import ParsedAction, parse_action
+from services.core.fallback import caller_answer, conservative_decision, decided
 from services.logic.engine import Assessment, SafetyLogic, StepRecord
 from services.logic.metrics import LogicMetrics
 from services.logic.settings import LogicSettings
@@ -30,7 +30,6 @@ from services.logic.store import (
     WindowStore,
 )
 from services.logic.tracking import Tracker, TrackerSettings
-from services.revision.fallback import conservative_decision, decided
 
 log = logging.getLogger("guardad.logic")
 
@@ -299,11 +298,9 @@ class LogicCore:
             )
         record = StepRecord.from_bytes(entry.record)
         logic = self.logic
-        hard, soft = logic.allowed_masks(record.active)
-        safe = hard & soft or hard
-        parsed = parse_action(step.action)
-        if isinstance(parsed, ParsedAction) and action_space.allows(safe, parsed.action):
-            action = decided(parsed.action, step.action.text)
+        accepted = caller_answer(step.action, action_space.safe_mask(*logic.allowed_masks(record.active)))
+        if accepted is not None:
+            action = decided(accepted, step.action.text)
             strategy: Strategy = "caller"
         else:
             action, strategy = previous.action, "conservative"

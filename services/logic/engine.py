@@ -15,6 +15,7 @@ from typing import Any
 import orjson
 
 from services.core import action_space
+from services.core.actions import ParsedAction, Unparseable, parse_action
 from services.core.domain import (
     ALL_ACTIONS_MASK,
     Action,
@@ -29,7 +30,6 @@ from services.core.errors import InvalidInput, RuleError, TooLarge
 from services.core.version import SERVER_VERSION
 from services.logic import features, rss
 from services.logic import vocabulary as vocab
-from services.logic.actions import ParsedAction, Unparseable, parse_action
 from services.logic.features import Observed
 from services.logic.mln import CompiledMLN, Inference, Window
 from services.logic.rules import RuleSet, allowed_actions, parse_rules
@@ -166,8 +166,7 @@ class Assessment:
     @property
     def safe_mask(self) -> int:
         """The actions a final answer may take: all active hard constraints, and the soft ones where possible."""
-        both = self.hard_allowed & self.soft_allowed
-        return both if both else self.hard_allowed
+        return action_space.safe_mask(self.hard_allowed, self.soft_allowed)
 
 
 class SafetyLogic:
@@ -480,10 +479,3 @@ def load_rules(path: Path, settings: LogicSettings | None = None) -> RuleSet:
     except UnicodeDecodeError as exc:
         raise RuleError("the rule file is not UTF-8", source=str(path), line=0, col=exc.start) from exc
     return parse_rules(text, source=str(path), max_formulas=settings.max_formulas)
-
-
-def fallback_action(assessment: Assessment) -> Action:
-    """The allowed action closest to the proposal (minimal intervention) that satisfies every active hard
-    constraint, and the soft ones where possible; the most conservative one when the proposal is unparseable."""
-    base = assessment.base.action if isinstance(assessment.base, ParsedAction) else None
-    return action_space.closest_allowed(assessment.safe_mask, base)

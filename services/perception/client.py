@@ -6,7 +6,7 @@ import grpc
 import grpc.aio
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
-from services.logic.client import call_with_retry
+from services.core.remote import call_with_retry
 from services.perception.convert import result_from_proto
 from services.perception.core import PerceptionResult
 from services.proto_gen.guardad.v1 import perception_pb2, perception_pb2_grpc

@@ -13,7 +13,7 @@ the best safe action: a JSON schema enum (``response_format: json_schema``), els
 schema, else a llama.cpp GBNF ``grammar``, else plain text. Servers differ, so in ``auto`` mode the adapter steps
 down this ladder when a request is refused (HTTP 4xx) or the constraint is ignored (a non-conforming answer),
 and remembers per endpoint which mode worked. Whatever the mode, the answer is parsed with
-:func:`services.logic.actions.parse_text` and checked again by the revision core: the constraint is an aid,
+:func:`services.core.actions.parse_text` and checked again by the revision core: the constraint is an aid,
 never the guarantee.
 """
 
@@ -29,8 +29,8 @@ from dataclasses import dataclass, field
 from typing import Any, Literal, Protocol
 
 from services.core import action_space
+from services.core.actions import ParsedAction, Unparseable, parse_action, parse_text, render_behaviour
 from services.core.domain import VRU_CLASSES, Action, Step
-from services.logic.actions import ParsedAction, Unparseable, parse_action, parse_text, render_behaviour
 from services.revision.openai_chat import ChatEndpoint, Message, ModelError, RequestRejected
 from services.revision.settings import AnswerFormat, RevisionSettings
 

@@ -13,10 +13,10 @@ from pydantic import ValidationError
 
 from services.core.domain import ALL_ACTIONS_MASK, Action, Strategy, ViolatedConstraint
 from services.core.errors import InvalidInput
+from services.core.fallback import decided
 from services.core.wire import invalid, step_from_proto, step_to_proto, violated_to_proto
 from services.proto_gen.guardad.v1 import revision_pb2, types_pb2
 from services.revision.core import RevisionRequest, RevisionResult
-from services.revision.fallback import decided
 from services.revision.settings import RevisionStrategy
 
 STRATEGIES: tuple[str, ...] = get_args(RevisionStrategy)

@@ -29,8 +29,8 @@ The fallback is ``constrained`` when the request carries scores for an allowed a
 - ``no_allowed_action``: the hard constraints exclude every action (a rule-set contradiction): straight + stop.
 
 Caller-side re-query: with no model configured, ``reprompt`` answers the safe fallback and the prompt; the
-caller re-queries its own model with ``T_t ⊕ prompt`` and submits the answer for the same step, which
-:meth:`RevisionCore.accept_caller_answer` checks again (strategy ``caller`` when it is allowed).
+caller re-queries its own model with ``T_t ⊕ prompt`` and submits the answer for the same step, which the
+logic checks again (:meth:`services.logic.core.LogicCore.resubmit`; strategy ``caller`` when it is allowed).
 """
 
 from __future__ import annotations
@@ -44,6 +44,7 @@ from dataclasses import dataclass
 from typing import Literal, get_args
 
 from services.core import action_space
+from services.core.actions import Unparseable, parse_action
 from services.core.domain import (
     ACTION_COUNT,
     ALL_ACTIONS_MASK,
@@ -55,7 +56,7 @@ from services.core.domain import (
     ViolatedConstraint,
 )
 from services.core.errors import InvalidInput
-from services.logic.actions import ParsedAction, Unparseable, parse_action, parse_text
+from services.core.template import verbalize
 from services.revision.adapters import (
     ChatModelAdapter,
     DrivingModel,
@@ -68,7 +69,6 @@ from services.revision.adapters import (
 from services.revision.openai_chat import ModelError
 from services.revision.prompts import LLMPromptGenerator, PromptGenerator, TemplatePromptGenerator
 from services.revision.settings import RevisionSettings, RevisionStrategy
-from services.revision.template import verbalize
 
 log = logging.getLogger(__name__)
 
@@ -113,8 +113,7 @@ class RevisionRequest:
     @property
     def safe_mask(self) -> int:
         """The set the final action must lie in: hard & soft where that is non-empty, else hard."""
-        both = self.hard_allowed & self.soft_allowed
-        return both if both else self.hard_allowed
+        return action_space.safe_mask(self.hard_allowed, self.soft_allowed)
 
 
 @dataclass(frozen=True, slots=True)
@@ -174,7 +173,7 @@ class _Outcome:
 
 
 class RevisionCore:
-    """revise / accept_caller_answer / ready / close, over a driving-model adapter and a prompt generator."""
+    """revise / ready / close, over a driving-model adapter and a prompt generator."""
 
     def __init__(
         self,
@@ -239,26 +238,6 @@ class RevisionCore:
         progress = _Progress(plan.template)
         outcome = await self._within(self._reprompt(plan, progress, deadline), deadline)
         return self._result(plan, outcome, progress, started)
-
-    def accept_caller_answer(self, request: RevisionRequest, answer: Action | str) -> RevisionResult:
-        """Check an action the caller got by re-querying its own model with the prompt (caller-side
-        re-query): strategy 'caller' when it is allowed, else the safe fallback with the reason."""
-        plan = self._plan(request)
-        if plan.safe == 0:
-            return self._result(plan, _Outcome(None, "conservative", "no_allowed_action"), None, None)
-        text = answer if isinstance(answer, str) else None
-        parsed = parse_text(answer, request.step.action.options) if isinstance(answer, str) else answer
-        if isinstance(parsed, Unparseable):
-            outcome = _Outcome(None, plan.fallback_strategy, "unparseable")
-        else:
-            action = parsed.action if isinstance(parsed, ParsedAction) else parsed
-            allowed = action_space.allows(plan.safe, action)
-            outcome = (
-                _Outcome(action, "caller")
-                if allowed
-                else _Outcome(None, plan.fallback_strategy, "still_violating")
-            )
-        return dataclasses.replace(self._result(plan, outcome, None, None), model_text=text)
 
     async def ready(self) -> bool:
         """Always ready: without a reachable model every revision still has its guaranteed-safe fallback."""

@@ -1,6 +1,6 @@
 """Prompt generators G(Zhat_t): the violated constraints and the allowed set -> the revision prompt p_t.
 
-- :class:`TemplatePromptGenerator` (default): :func:`services.revision.template.verbalize`, deterministic, µs.
+- :class:`TemplatePromptGenerator` (default): :func:`services.core.template.verbalize`, deterministic, µs.
 - :class:`LLMPromptGenerator`: an LLM behind an OpenAI-compatible endpoint writes the instruction, followed by
   the template's sentence naming the allowed actions (so p_t states the allowed set correctly whatever the LLM
   wrote); on an error, a timeout or an empty answer the template's prompt is used instead (reason recorded).
@@ -16,9 +16,9 @@ from typing import Literal, Protocol
 
 from services.core import action_space
 from services.core.domain import ViolatedConstraint
+from services.core.template import verbalize
 from services.revision.openai_chat import ChatEndpoint, ModelError
 from services.revision.settings import RevisionSettings
-from services.revision.template import verbalize
 
 log = logging.getLogger(__name__)
 

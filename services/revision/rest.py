@@ -16,10 +16,10 @@ from services.core.domain import (
     Strategy,
     ViolatedConstraint,
 )
+from services.core.fallback import decided
 from services.core.rest import BodySizeLimit, add_health_routes, install_error_handlers
 from services.core.settings import ServerSettings
 from services.revision.core import RevisionCore, RevisionRequest, RevisionResult
-from services.revision.fallback import decided
 from services.revision.settings import RevisionStrategy
 
 Mask = Annotated[int, Field(ge=0, le=ALL_ACTIONS_MASK)]

@@ -11,10 +11,10 @@ from hypothesis import strategies as st
 from services.core import action_space
 from services.core.domain import LATERALS, LONGITUDINALS, Action, Step
 from services.core.errors import TooLarge
+from services.core.fallback import conservative_decision
 from services.logic.engine import SafetyLogic, StepRecord
 from services.logic.rules import parse_rules
 from services.logic.settings import LogicSettings
-from services.revision.fallback import conservative_decision
 
 RULES = """
 constraint yield_to_vru hard : Stop v Decelerate "VRU ahead."

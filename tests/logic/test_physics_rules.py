@@ -10,9 +10,10 @@ from dataclasses import dataclass
 import pytest
 
 from services.core.domain import Action, Lateral, Longitudinal, Step
+from services.core.fallback import fallback_action
 from services.logic import rss
 from services.logic import vocabulary as vocab
-from services.logic.engine import Assessment, SafetyLogic, StepRecord, fallback_action
+from services.logic.engine import Assessment, SafetyLogic, StepRecord
 from services.logic.settings import LogicSettings
 
 SETTINGS = LogicSettings(lane_half_width_m=2.0)

@@ -5,8 +5,8 @@ from __future__ import annotations
 import json
 
 from services.core import action_space
+from services.core.actions import ParsedAction, Unparseable
 from services.core.domain import Action, Lateral, Longitudinal
-from services.logic.actions import ParsedAction, Unparseable
 from services.revision.adapters import Requery, _extract, answer_spec, build_messages, scene_text
 from services.revision.openai_chat import ModelError, _reply, completions_url
 from services.revision.prompts import clean_prompt

@@ -14,11 +14,11 @@ import pytest
 
 from services.core import action_space
 from services.core.domain import Action, Lateral, Longitudinal, Step
+from services.core.template import verbalize
 from services.revision.adapters import ModelAnswer, Requery, answer_spec, data_url
 from services.revision.core import RevisionCore, RevisionResult
 from services.revision.prompts import LLMPromptGenerator, allowed_sentence
 from services.revision.settings import RevisionSettings
-from services.revision.template import verbalize
 from tests.revision.fake_openai import FakeOpenAI
 from tests.revision.helpers import (
     RED,

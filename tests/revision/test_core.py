@@ -1,5 +1,5 @@
 """The revision core without a model: minimal intervention, the conservative and constrained strategies, the
-caller-side re-query flow, the guarantee's edge cases and input validation."""
+guarantee's edge cases and input validation (the caller's re-queried answer: tests/core/test_fallback.py)."""
 
 from __future__ import annotations
 
@@ -8,10 +8,10 @@ import pytest
 from services.core import action_space
 from services.core.domain import ALL_ACTIONS_MASK, Action, Lateral, Longitudinal
 from services.core.errors import InvalidInput
+from services.core.template import verbalize
 from services.revision.core import EMERGENCY_ACTION, RevisionCore
 from services.revision.prompts import LLMPromptGenerator, TemplatePromptGenerator
 from services.revision.settings import RevisionSettings
-from services.revision.template import verbalize
 from tests.revision.helpers import (
     RED,
     STOP_OR_SLOW,
@@ -82,24 +82,6 @@ async def test_reprompt_without_a_model_leaves_the_requery_to_the_caller(core: R
     assert scored.fallback_reason == "no_model"
 
 
-async def test_caller_answer_is_checked_again(core: RevisionCore) -> None:
-    req = request()
-    ok = core.accept_caller_answer(req, "The ego vehicle is turning left. The ego vehicle is driving slowly.")
-    assert ok.strategy == "caller" and ok.action == TURN_LEFT_SLOW and ok.revised
-    assert ok.fallback_reason is None and ok.model_text is not None
-    structured = core.accept_caller_answer(req, STRAIGHT_DECELERATE)
-    assert structured.strategy == "caller" and structured.action == STRAIGHT_DECELERATE
-    # a rejected answer ends in the fallback closest to the proposal ("straight, accelerate")
-    unsafe = core.accept_caller_answer(req, "speed up")
-    assert unsafe.action == STRAIGHT_DECELERATE and unsafe.fallback_reason == "still_violating"
-    garbage = core.accept_caller_answer(req, "purple monkey dishwasher")
-    assert garbage.action == STRAIGHT_DECELERATE and garbage.fallback_reason == "unparseable"
-    options = {"A": "The ego vehicle is going straight. The ego vehicle is driving fast.", "B": "Stop now."}
-    with_options = request(the_step=step(action={"text": "A", "options": options}))
-    letter = core.accept_caller_answer(with_options, "B")
-    assert letter.strategy == "caller" and letter.action == STRAIGHT_STOP
-
-
 async def test_unparseable_base_action(core: RevisionCore) -> None:
     garbled = step(action={"text": "purple monkey dishwasher"})
     result = await core.revise(request(base=None, the_step=garbled, strategy="conservative"))
@@ -125,7 +107,6 @@ async def test_soft_constraints_are_dropped_only_when_they_conflict(core: Revisi
 async def test_contradictory_hard_constraints_stop(core: RevisionCore) -> None:
     result = await core.revise(request(hard=0))
     assert result.action == EMERGENCY_ACTION and result.fallback_reason == "no_allowed_action"
-    assert core.accept_caller_answer(request(hard=0), "stop").fallback_reason == "no_allowed_action"
 
 
 @pytest.mark.parametrize(

@@ -15,8 +15,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from services.core import action_space
+from services.core.actions import render_behaviour
 from services.core.domain import ACTION_COUNT, ALL_ACTIONS_MASK, Action, ViolatedConstraint
-from services.logic.actions import render_behaviour
 from services.revision.adapters import ModelAnswer, Requery
 from services.revision.core import RevisionCore, RevisionRequest, RevisionResult
 from services.revision.openai_chat import ModelError

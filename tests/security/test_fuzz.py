@@ -13,8 +13,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from PIL import Image
 
+from services.core.actions import parse_text
 from services.core.errors import InvalidInput, RuleError, TooLarge
-from services.logic.actions import parse_text
 from services.logic.rules import parse_rules
 from services.perception.imaging import decode_image, read_header
 

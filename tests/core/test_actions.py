@@ -8,8 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.core.domain import ACTION_COUNT, Action, ActionInput, Lateral, Longitudinal
-from services.logic.actions import (
+from services.core.actions import (
     MAX_TEXT_CHARS,
     ParsedAction,
     Unparseable,
@@ -17,6 +16,7 @@ from services.logic.actions import (
     parse_text,
     render_behaviour,
 )
+from services.core.domain import ACTION_COUNT, Action, ActionInput, Lateral, Longitudinal
 
 S, L, R = Lateral.STRAIGHT, Lateral.TURN_LEFT, Lateral.TURN_RIGHT
 CL, CR = Lateral.CHANGE_LANE_LEFT, Lateral.CHANGE_LANE_RIGHT
