@@ -9,6 +9,7 @@ optional extras' heavy modules are not loaded by importing the gateway or the CL
 from __future__ import annotations
 
 import ast
+import subprocess
 import sys
 from collections.abc import Iterator
 from pathlib import Path
@@ -22,7 +23,9 @@ ALLOWED: dict[str, frozenset[str]] = {
     "services.proto_gen": frozenset(),
     "services.core": frozenset({"services.proto_gen"}),
     **{f"services.{s}": frozenset({"services.core", "services.proto_gen"}) for s in SERVICES},
-    "services.gateway": frozenset({"services.core", "services.proto_gen", *(f"services.{s}" for s in SERVICES)}),
+    "services.gateway": frozenset(
+        {"services.core", "services.proto_gen", *(f"services.{s}" for s in SERVICES)}
+    ),
     # The Python client (clients/python) speaks the gateway's wire API (its schema, the generated stubs).
     "clients.python": frozenset({"services.core", "services.proto_gen", "services.gateway"}),
     "services.eval": frozenset(
@@ -137,3 +140,15 @@ def test_a_forbidden_import_is_caught(tmp_path: Path, monkeypatch: pytest.Monkey
         "services/core/bad.py:2: services.core imports services.logic.engine"
     ]
 
+
+def test_the_gateway_and_the_cli_load_no_extra() -> None:
+    """Importing the gateway's composition and the CLI loads none of the extras' modules: perception's are
+    imported only when perception is configured (a base install has none of them)."""
+    probe = (
+        "import sys, clients.cli, services.gateway.app, services.gateway.rest, services.gateway.grpc_service\n"
+        f"print(' '.join(m for m in {EXTRA_MODULES!r} if m in sys.modules))\n"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", probe], cwd=ROOT, capture_output=True, text=True, timeout=120, check=True
+    )
+    assert result.stdout.strip() == ""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 from functools import partial
+from typing import TYPE_CHECKING
 
 from prometheus_client import CollectorRegistry
 
@@ -14,18 +15,25 @@ from services.gateway.core import GatewayCore
 from services.gateway.grpc_service import create_grpc_server
 from services.gateway.inspector import Inspector
 from services.gateway.metrics import GatewayMetrics
-from services.gateway.ports import LocalPerception, LogicPort, PerceptionPort, RevisionPort
+from services.gateway.ports import (
+    LocalPerception,
+    LogicPort,
+    PerceptionPort,
+    RevisionPort,
+    UnavailablePerception,
+)
 from services.gateway.rest import create_app
 from services.gateway.settings import GatewaySettings
 from services.logic.client import GrpcLogicClient
 from services.logic.core import LogicCore
 from services.logic.metrics import LogicMetrics
 from services.logic.settings import LogicSettings
-from services.perception import PerceptionCore, PerceptionSettings
-from services.perception.client import GrpcPerceptionClient
 from services.revision.client import GrpcRevisionClient
 from services.revision.core import RevisionCore
 from services.revision.settings import RevisionSettings
+
+if TYPE_CHECKING:
+    from services.perception import PerceptionSettings
 
 log = logging.getLogger("guardad")
 
@@ -38,7 +46,9 @@ async def build_gateway(
 ) -> GatewayCore:
     """The gateway over its parts: each one in process, or remote where its ``*_target`` setting names a gRPC
     address. In-process cores share the gateway's metrics registry. Raises NotReady when in-process
-    perception is enabled but its model cannot be loaded."""
+    perception is enabled but its model cannot be loaded. Without the ``perception`` extra installed, in-process
+    perception is left out (logged): steps with detections are decided, a frame is answered 400 naming the
+    extra."""
     gateway = gateway or GatewaySettings()
     logic = logic or LogicSettings()
     revision = revision or RevisionSettings()
@@ -55,9 +65,21 @@ async def build_gateway(
         else RevisionCore.from_settings(revision)
     )
     perception_port: PerceptionPort | None = None
+    # Perception's modules are imported only here, when it is configured (in process, they need its extra).
     if gateway.perception_target:
+        from services.perception.client import GrpcPerceptionClient
+
         perception_port = GrpcPerceptionClient(gateway.perception_target, timeout_s=timeout)
+    elif gateway.perception and (missing := _missing_perception_extra()):
+        reason = (
+            "in-process perception needs the 'perception' extra (pip install 'guardad[perception]'; "
+            f"not installed: {', '.join(missing)}): send the step's entities instead of a frame"
+        )
+        log.warning("%s; set GUARDAD_GATEWAY_PERCEPTION=false to serve detections only", reason)
+        perception_port = UnavailablePerception(reason)
     elif gateway.perception:
+        from services.perception import PerceptionCore, PerceptionSettings
+
         perception_core = PerceptionCore(perception or PerceptionSettings())
         try:
             await perception_core.start()
@@ -79,6 +101,12 @@ async def build_gateway(
         # Recent decisions in Redis when the logic keeps its windows there (history_store 'auto').
         inspector=Inspector.from_settings(gateway, metrics, logic),
     )
+
+
+def _missing_perception_extra() -> tuple[str, ...]:
+    from services.perception import missing_extra
+
+    return missing_extra()
 
 
 def state_is_shared(gateway: GatewaySettings | None = None, logic: LogicSettings | None = None) -> bool:

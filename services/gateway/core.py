@@ -13,6 +13,7 @@ import logging
 import time
 import uuid
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 from services.core.domain import Decision, Environment, RuleSetInfo, Step
 from services.core.errors import GuardError, InvalidInput, TooLarge
@@ -25,8 +26,10 @@ from services.gateway.ratelimit import TenantRateLimiter
 from services.gateway.schema import BatchItem, CheckInput, CheckOptions, CheckResponse
 from services.gateway.settings import GatewaySettings
 from services.logic.core import Verdict
-from services.perception import PerceptionResult
 from services.revision.core import RevisionRequest
+
+if TYPE_CHECKING:  # perception loads only where it is configured (services.gateway.app)
+    from services.perception import PerceptionResult
 
 audit_log = logging.getLogger("guardad.audit")
 

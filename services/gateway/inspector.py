@@ -14,6 +14,7 @@ import time
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager, suppress
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 from services.core.domain import Step
 from services.gateway.history import (
@@ -34,7 +35,9 @@ from services.gateway.settings import GatewaySettings
 from services.logic.settings import LogicSettings
 from services.logic.store.base import SessionKey
 from services.logic.store.topology import RedisTopology
-from services.perception import PerceptionResult
+
+if TYPE_CHECKING:  # perception loads only where it is configured (services.gateway.app)
+    from services.perception import PerceptionResult
 
 log = logging.getLogger("guardad.inspector")
 

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 from services.core.domain import RuleSetInfo, Step
+from services.core.errors import InvalidInput
 from services.logic.core import Finalize, LogicResult
-from services.perception import PerceptionCore, PerceptionResult
 from services.revision.core import RevisionRequest, RevisionResult
+
+if TYPE_CHECKING:  # perception's modules load only where it is configured (services.gateway.app)
+    from services.perception import PerceptionCore, PerceptionResult
 
 
 class LogicPort(Protocol):
@@ -67,3 +70,24 @@ class LocalPerception:
 
     async def close(self) -> None:
         await self.core.close()
+
+
+class UnavailablePerception:
+    """In-process perception that cannot run here (its optional dependencies are not installed): every frame
+    is answered InvalidInput (400) with ``reason``, which names what to install. It does not hold readiness
+    back: the gateway serves steps that bring their detections."""
+
+    def __init__(self, reason: str) -> None:
+        self.reason = reason
+
+    async def detect(self, image_bytes: bytes) -> PerceptionResult:
+        raise InvalidInput(self.reason)
+
+    async def ready(self) -> bool:
+        return True
+
+    async def dependencies(self) -> dict[str, bool]:
+        return {}
+
+    async def close(self) -> None:
+        return None

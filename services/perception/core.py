@@ -18,10 +18,8 @@ from pydantic import BaseModel, ConfigDict, Field
 from services.core.domain import Entity, Environment
 from services.core.errors import GuardError, NotReady, TooLarge
 
-from .backends import load_detector
 from .detection import Detector
 from .geometry import GroundProjector
-from .imaging import decode_image
 from .scene import ObservedLight, build_scene
 from .settings import PerceptionSettings
 
@@ -73,6 +71,8 @@ class PerceptionCore:
     async def start(self) -> None:
         """Load the configured detector off the event loop (NotReady if it cannot be loaded)."""
         if self._detector is None:
+            from .backends import load_detector  # onnxruntime and onnx: the perception extra
+
             loop = asyncio.get_running_loop()
             self._detector = await loop.run_in_executor(self._executor, load_detector, self.settings)
 
@@ -119,6 +119,8 @@ class PerceptionCore:
         return self._process(self.detector, image_bytes)
 
     def _process(self, detector: Detector, image_bytes: bytes) -> PerceptionResult:
+        from .imaging import decode_image  # OpenCV and Pillow: the perception extra (cached after the first)
+
         s = self.settings
         t0 = time.perf_counter()
         image = decode_image(

@@ -1,0 +1,120 @@
+"""A base install works: ``pip install .`` without extras, in a fresh virtual environment, gives a working
+``guardad --help``, decides a step through ``guardad check`` and serves detections, while a frame is answered
+400 naming the missing extra.
+
+The project is copied (its sources and packaging files only) and installed from PyPI with pip's cache, so a
+repeated run takes about a minute on 2 cores; the first one downloads the base dependencies.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+
+from tests.gateway.conftest import free_port
+
+ROOT = Path(__file__).resolve().parents[1]
+STEP = {
+    "session_id": "car-1",
+    "seq": 1,
+    "timestamp": 0.0,
+    "action": {"text": "The ego vehicle is going straight. The ego vehicle is driving fast."},
+    "environment": {"traffic_light": "red"},
+    "ego": {"speed": 8.0},
+}
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def base_install(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+    """The bin/ folder of a fresh virtual environment with the project installed without extras."""
+    where = tmp_path_factory.mktemp("base-install")
+    source = where / "src"
+    source.mkdir()
+    for name in ("pyproject.toml", "README.md"):
+        shutil.copy2(ROOT / name, source / name)
+    for package in ("services", "clients"):
+        shutil.copytree(ROOT / package, source / package, ignore=shutil.ignore_patterns("__pycache__"))
+    venv = where / "venv"
+    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=120)
+    pip = [str(venv / "bin" / "python"), "-m", "pip", "--disable-pip-version-check", "--no-input"]
+    result = subprocess.run([*pip, "install", "-q", str(source)], capture_output=True, text=True, timeout=900)
+    assert result.returncode == 0, result.stderr[-4000:]
+    yield venv / "bin"
+
+
+def run(bin_dir: Path, *args: str, stdin: str | None = None) -> subprocess.CompletedProcess[str]:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("GUARDAD_")}
+    return subprocess.run(
+        [str(bin_dir / args[0]), *args[1:]],
+        input=stdin,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=env,
+        cwd=bin_dir.parent,  # not the repository: the installed package, nothing else
+    )
+
+
+def test_no_extra_is_installed(base_install: Path) -> None:
+    probe = "import importlib.util as u; print([m for m in ('cv2', 'onnxruntime', 'PIL', 'torch') if u.find_spec(m)])"
+    assert run(base_install, "python", "-c", probe).stdout.strip() == "[]"
+
+
+def test_help_and_one_step_through_check(base_install: Path) -> None:
+    helped = run(base_install, "guardad", "--help")
+    assert helped.returncode == 0, helped.stderr
+    assert "serve" in helped.stdout and "check" in helped.stdout
+    checked = run(base_install, "guardad", "check", "-", stdin=json.dumps(STEP))
+    assert checked.returncode == 0, checked.stderr
+    decision = json.loads(checked.stdout)
+    assert decision["violation"] is True and decision["violated"][0]["constraint"] == "stop_for_red"
+    assert decision["action"]["lateral"] == "straight" and decision["action"]["longitudinal"] == "decelerate"
+
+
+def test_the_gateway_serves_detections_and_names_the_missing_extra(base_install: Path) -> None:
+    port, grpc_port = free_port(), free_port()
+    env = {k: v for k, v in os.environ.items() if not k.startswith("GUARDAD_")}
+    env |= {"GUARDAD_GATEWAY_AUTH_DISABLED": "true", "GUARDAD_GRPC_PORT": str(grpc_port)}
+    server = subprocess.Popen(
+        [str(base_install / "guardad"), "serve", "--port", str(port)],
+        env=env,
+        cwd=base_install.parent,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    url = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            assert server.poll() is None, f"the gateway exited: {server.communicate()[1][-3000:]}"
+            try:
+                if httpx.get(f"{url}/health/ready", timeout=2).status_code == 200:
+                    break
+            except httpx.TransportError:
+                pass
+            assert time.monotonic() < deadline, "the gateway did not become ready"
+            time.sleep(0.2)
+        decided = httpx.post(f"{url}/v1/guard/check", json=STEP, timeout=10)
+        assert decided.status_code == 200 and decided.json()["violation"] is True
+        frame = {"jpeg_b64": base64.b64encode(b"\xff\xd8\xff").decode()}
+        refused = httpx.post(f"{url}/v1/guard/check", json={**STEP, "seq": 2, "frame": frame}, timeout=10)
+        assert refused.status_code == 400 and refused.json()["error"] == "InvalidInput"
+        assert "pip install 'guardad[perception]'" in refused.json()["detail"]
+    finally:
+        server.terminate()
+        server.wait(20)
+        assert server.stderr is not None
+        server.stderr.close()
