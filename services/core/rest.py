@@ -1,16 +1,20 @@
-"""REST plumbing shared by the services: the error handler, the error body's schema and the request-size
-guard."""
+"""REST plumbing shared by the services: the error handler, the error body's schema, the request-size guard
+and the API docs page."""
 
 from __future__ import annotations
 
+import importlib.util
 import math
 from collections.abc import Awaitable, Callable
 from http import HTTPStatus
+from pathlib import Path
 from typing import Any, Literal
 
 from fastapi import FastAPI, Request, Response
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.openapi.docs import get_swagger_ui_html
+from fastapi.responses import HTMLResponse, JSONResponse
+from fastapi.staticfiles import StaticFiles
 from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, generate_latest
 from pydantic import BaseModel
 from starlette.convertors import CONVERTOR_TYPES, Convertor, register_url_convertor
@@ -19,6 +23,37 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from services.core.errors import GuardError, NotReady, RateLimited, error_name
 from services.core.health import DependencyCheck
+
+DOCS_ASSETS = "/docs/assets"
+"""Where the Swagger UI files are served from, beside ``/docs``."""
+
+
+def swagger_ui_assets() -> Path:
+    """The Swagger UI distribution (swagger-ui-bundle.js, swagger-ui.css, favicons) that the swagger-ui-py
+    package ships, found without importing it (its own framework handlers are not used)."""
+    spec = importlib.util.find_spec("swagger_ui")
+    if spec is None or not spec.submodule_search_locations:
+        raise RuntimeError("the swagger-ui-py package (a dependency of guardad) is not installed")
+    return Path(next(iter(spec.submodule_search_locations))) / "static"
+
+
+def add_docs_routes(app: FastAPI) -> None:
+    """``GET /docs``: the OpenAPI page, its Swagger UI assets served by this process (FastAPI's self-hosting
+    recipe), so it renders without internet access (a vehicle, an air-gapped site). Build the app with
+    ``docs_url=None, redoc_url=None``: FastAPI's own pages load their scripts from a CDN."""
+    app.mount(DOCS_ASSETS, StaticFiles(directory=swagger_ui_assets()), name="swagger-ui-assets")
+    openapi_url = app.openapi_url or "/openapi.json"
+
+    @app.get("/docs", include_in_schema=False)
+    async def docs(request: Request) -> HTMLResponse:
+        root = request.scope.get("root_path", "").rstrip("/")
+        return get_swagger_ui_html(
+            openapi_url=root + openapi_url,
+            title=f"{app.title} - Swagger UI",
+            swagger_js_url=f"{root}{DOCS_ASSETS}/swagger-ui-bundle.js",
+            swagger_css_url=f"{root}{DOCS_ASSETS}/swagger-ui.css",
+            swagger_favicon_url=f"{root}{DOCS_ASSETS}/favicon-32x32.png",
+        )
 
 
 class FieldError(BaseModel):

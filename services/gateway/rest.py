@@ -13,6 +13,7 @@ from services.core.errors import Conflict
 from services.core.health import DependencyCheck
 from services.core.rest import (
     BodySizeLimit,
+    add_docs_routes,
     add_health_routes,
     add_metrics_route,
     error_responses,
@@ -45,8 +46,11 @@ def create_app(settings: ServerSettings, core: GatewayCore) -> FastAPI:
         title="GuardAD",
         version="0.1.0",
         description="Safety guard for autonomous-driving MLLMs: a step in, a safe action out.",
+        docs_url=None,  # add_docs_routes: Swagger UI served from this process
+        redoc_url=None,
     )
     install_error_handlers(app)
+    add_docs_routes(app)
     dependencies = DependencyCheck(core.dependencies, core.metrics.dependency_up)
     add_health_routes(
         app, core.ready, "a part of the guard is not ready (the model, or the logic service)", dependencies

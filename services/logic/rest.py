@@ -10,7 +10,13 @@ from pydantic import BaseModel
 from services.core.domain import Decision, RuleSetInfo, Step
 from services.core.errors import InvalidInput
 from services.core.health import DependencyCheck, dependency_up_gauge
-from services.core.rest import BodySizeLimit, add_health_routes, add_metrics_route, install_error_handlers
+from services.core.rest import (
+    BodySizeLimit,
+    add_docs_routes,
+    add_health_routes,
+    add_metrics_route,
+    install_error_handlers,
+)
 from services.core.settings import ServerSettings
 from services.logic.convert import MAX_ORDER
 from services.logic.core import LogicCore
@@ -46,8 +52,15 @@ class WindowResponse(BaseModel):
 
 
 def create_app(settings: ServerSettings, core: LogicCore) -> FastAPI:
-    app = FastAPI(title="GuardAD logic", version="0.1.0", description="Per-session safety logic.")
+    app = FastAPI(
+        title="GuardAD logic",
+        version="0.1.0",
+        description="Per-session safety logic.",
+        docs_url=None,
+        redoc_url=None,
+    )
     install_error_handlers(app)
+    add_docs_routes(app)
 
     # The gauge is registered here, by the logic service's own app: embedded in a gateway, the logic's
     # metrics share the gateway's registry, where the gateway reports its dependencies (the logic's included).

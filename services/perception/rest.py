@@ -27,7 +27,7 @@ from starlette.datastructures import UploadFile
 from starlette.exceptions import HTTPException
 
 from services.core.errors import InvalidInput
-from services.core.rest import BodySizeLimit, add_health_routes, install_error_handlers
+from services.core.rest import BodySizeLimit, add_docs_routes, add_health_routes, install_error_handlers
 from services.core.settings import ServerSettings
 
 from .core import PerceptionCore, PerceptionResult
@@ -165,9 +165,14 @@ async def _frames(request: Request, *, batch: bool) -> list[bytes]:
 
 def create_app(settings: ServerSettings, core: PerceptionCore) -> FastAPI:
     app = FastAPI(
-        title="GuardAD perception", version="0.1.0", description="Camera frames to entities and environment."
+        title="GuardAD perception",
+        version="0.1.0",
+        description="Camera frames to entities and environment.",
+        docs_url=None,  # add_docs_routes: Swagger UI served from this process
+        redoc_url=None,
     )
     install_error_handlers(app)
+    add_docs_routes(app)
 
     async def ready() -> bool:
         return core.ready

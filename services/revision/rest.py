@@ -17,7 +17,7 @@ from services.core.domain import (
     ViolatedConstraint,
 )
 from services.core.fallback import decided
-from services.core.rest import BodySizeLimit, add_health_routes, install_error_handlers
+from services.core.rest import BodySizeLimit, add_docs_routes, add_health_routes, install_error_handlers
 from services.core.settings import ServerSettings
 from services.revision.core import RevisionCore, RevisionRequest, RevisionResult
 from services.revision.settings import RevisionStrategy
@@ -106,8 +106,15 @@ class ReviseOut(BaseModel):
 
 
 def create_app(settings: ServerSettings, core: RevisionCore) -> FastAPI:
-    app = FastAPI(title="GuardAD revision", version="0.1.0", description="Revision of unsafe actions.")
+    app = FastAPI(
+        title="GuardAD revision",
+        version="0.1.0",
+        description="Revision of unsafe actions.",
+        docs_url=None,
+        redoc_url=None,
+    )
     install_error_handlers(app)
+    add_docs_routes(app)
     add_health_routes(app, core.ready, "the revision service is not ready")
 
     @app.post("/v1/revision/revise")
