@@ -102,7 +102,13 @@ async def _remote(args: argparse.Namespace, work: Callable[[Decide], Awaitable[i
         return await work(decide)
 
 
-def _serve(service: str, host: str | None, port: int | None, workers: int | None = None) -> int:
+def _serve(
+    service: str,
+    host: str | None,
+    port: int | None,
+    workers: int | None = None,
+    grpc_port: int | None = None,
+) -> int:
     """Run one server process until it is stopped (Ctrl-C / SIGTERM)."""
     from services.core.logs import configure_logging
     from services.core.settings import ServerSettings
@@ -110,7 +116,7 @@ def _serve(service: str, host: str | None, port: int | None, workers: int | None
     configure_logging()
     try:
         server = ServerSettings()
-        given = {"host": host, "port": port, "workers": workers}
+        given = {"host": host, "port": port, "grpc_port": grpc_port, "workers": workers}
         overrides = {k: v for k, v in given.items() if v is not None}
         server = ServerSettings.model_validate({**server.model_dump(), **overrides})
         from services.core.workers import Serve, check_workers, run_workers
@@ -268,13 +274,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         "service", nargs="?", default="gateway", choices=["gateway", "all", "logic", "perception", "revision"]
     )
     sv.add_argument("--host", help="interface to bind (default GUARDAD_HOST or 127.0.0.1)")
-    sv.add_argument("--port", type=int, help="port (default GUARDAD_PORT or 8080)")
+    sv.add_argument("--port", type=int, help="HTTP port (default GUARDAD_PORT or 8080)")
+    sv.add_argument("--grpc-port", type=int, help="gRPC port (default GUARDAD_GRPC_PORT or 50051)")
     sv.add_argument(
         "--workers", type=int, help="server processes sharing the ports (default GUARDAD_WORKERS or 1)"
     )
     args = parser.parse_args(args_list)
     if args.command == "serve":
-        return _serve(args.service, args.host, args.port, args.workers)
+        return _serve(args.service, args.host, args.port, args.workers, args.grpc_port)
     if args.command == "check":
         return _check(args)
     if args.command == "rules":

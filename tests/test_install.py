@@ -86,9 +86,9 @@ def test_help_and_one_step_through_check(base_install: Path) -> None:
 def test_the_gateway_serves_detections_and_names_the_missing_extra(base_install: Path) -> None:
     port, grpc_port = free_port(), free_port()
     env = {k: v for k, v in os.environ.items() if not k.startswith("GUARDAD_")}
-    env |= {"GUARDAD_GATEWAY_AUTH_DISABLED": "true", "GUARDAD_GRPC_PORT": str(grpc_port)}
+    env["GUARDAD_GATEWAY_AUTH_DISABLED"] = "true"
     server = subprocess.Popen(
-        [str(base_install / "guardad"), "serve", "--port", str(port)],
+        [str(base_install / "guardad"), "serve", "--port", str(port), "--grpc-port", str(grpc_port)],
         env=env,
         cwd=base_install.parent,
         stdout=subprocess.DEVNULL,
