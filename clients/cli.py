@@ -18,7 +18,6 @@ from services.gateway.auth import DEFAULT_TENANT
 from services.gateway.core import GatewayCore
 from services.gateway.schema import CheckRequest, CheckResponse
 from services.gateway.settings import GatewaySettings
-from services.logic.core import LogicCore
 from services.logic.engine import SafetyLogic
 from services.logic.settings import LogicSettings
 
@@ -70,14 +69,22 @@ async def replay_with(lines: TextIO, out: TextIO, decide: Decide) -> int:
     return 1 if failures else 0
 
 
-def _local_guard(rules: Path | None, order: int | None) -> GatewayCore:
-    """In process, with in-memory session state whatever the environment says, auth off."""
-    settings = LogicSettings()
+async def local_gateway(rules: Path | None, order: int | None, *, perception: bool) -> GatewayCore:
+    """The guard ``guardad serve`` runs, built by the same function from the same settings (the environment's
+    GUARDAD_* variables), except: session state in memory whatever GUARDAD_LOGIC_STORE says (one command, one
+    process), auth off, and in-process perception only where ``perception`` asks for it (a step with a frame:
+    its detector model is loaded then, and only then)."""
+    from services.gateway.app import build_gateway
+    from services.revision.settings import RevisionSettings
+
     updates = {"rules_path": rules, "order": order, "store": "memory"}
-    settings = LogicSettings.model_validate(
-        {**settings.model_dump(), **{k: v for k, v in updates.items() if v is not None}}
+    logic = LogicSettings.model_validate(
+        {**LogicSettings().model_dump(), **{k: v for k, v in updates.items() if v is not None}}
     )
-    return GatewayCore(LogicCore.from_settings(settings), settings=GatewaySettings(auth_disabled=True))
+    gateway = GatewaySettings.model_validate(
+        {**GatewaySettings().model_dump(), "auth_disabled": True, "perception": perception}
+    )
+    return await build_gateway(gateway, logic, RevisionSettings())
 
 
 async def _remote(args: argparse.Namespace, work: Callable[[Decide], Awaitable[int]]) -> int:
@@ -190,9 +197,13 @@ def _check(args: argparse.Namespace) -> int:
 
     if args.url or args.grpc:
         return asyncio.run(_remote(args, work))
-    guard = _local_guard(None, None)
 
     async def local() -> int:
+        try:
+            guard = await local_gateway(None, None, perception=request.frame is not None)
+        except GuardError as exc:
+            print(f"guardad: {type(exc).__name__}: {exc.message}", file=sys.stderr)
+            return 1
         try:
             return await work(in_process(guard))
         finally:
@@ -205,7 +216,16 @@ def _replay(args: argparse.Namespace) -> int:
     def run(fh: TextIO) -> int:
         if args.url or args.grpc:
             return asyncio.run(_remote(args, lambda decide: replay_with(fh, sys.stdout, decide)))
-        return replay(fh, sys.stdout, _local_guard(args.rules, args.order))
+
+        async def local() -> int:
+            # Replayed logs are decided from their detections: steps with frames need a server (--url).
+            guard = await local_gateway(args.rules, args.order, perception=False)
+            try:
+                return await replay_with(fh, sys.stdout, in_process(guard))
+            finally:
+                await guard.close()
+
+        return asyncio.run(local())
 
     try:
         if args.file == "-":

@@ -56,6 +56,31 @@ async def test_check_in_process_and_against_a_server(live_server: str, tmp_path:
     assert rc == 2 and "not JSON" in err
 
 
+async def test_check_with_a_frame_runs_perception_in_process(tmp_path: Path) -> None:
+    # The guard `guardad serve` builds: a frame is detected in process (the default model, from the registry),
+    # not answered "this gateway runs no perception".
+    from services.perception.models import ModelFetchError, ensure_centernet
+    from services.perception.samples import SampleUnavailable, sample_image
+
+    try:
+        ensure_centernet()
+        photo = sample_image("bus.jpg")
+    except (ModelFetchError, SampleUnavailable) as exc:
+        pytest.skip(f"the default model or the sample photo is unavailable: {exc}")
+    path = tmp_path / "step.json"
+    path.write_text(json.dumps(STEP))
+    rc, out, err = await _run("check", str(path), "--frame", str(photo))
+    assert rc == 0, err
+    decision = json.loads(out)
+    assert "perception" in decision["latency_ms"]
+    assert decision["violated"][0]["constraint"] == "stop_for_red"  # the step's own light still governs
+    # A broken frame reaches the decoder, which says what is wrong with it.
+    broken = tmp_path / "broken.jpg"
+    broken.write_bytes(photo.read_bytes()[:200])
+    rc, _, err = await _run("check", str(path), "--frame", str(broken))
+    assert rc == 1 and "InvalidInput" in err and "JPEG" in err, err
+
+
 async def test_replay_against_a_server(live_server: str, tmp_path: Path) -> None:
     path = tmp_path / "steps.jsonl"
     lines = [json.dumps({**STEP, "session_id": "r", "seq": i}) for i in (1, 2)] + [
@@ -73,7 +98,7 @@ async def test_rules_check_validates_offline_with_the_servers_errors(tmp_path: P
     rc, out, _ = await _run("rules", "check", str(DEFAULT_RULES))
     version = hashlib.sha256(DEFAULT_RULES.read_bytes()).hexdigest()[:16]
     assert rc == 0 and out.strip() == (
-        f"{DEFAULT_RULES}: ok, rules_version {version}: 20 constraints (15 hard), 55 formulas"
+        f"{DEFAULT_RULES}: ok, rules_version {version}: 20 constraints (15 hard), 50 formulas"
     )
     rc, out, _ = await _run("rules", "check", "--json", str(DEFAULT_RULES))
     listed = SafetyLogic.from_settings(LogicSettings()).describe()

@@ -104,7 +104,7 @@ def test_occluded_pedestrian_reasons_name_the_history() -> None:
     decisions = _replay("pedestrian_occluded", 4)
     (v,) = [v for v in decisions[4]["violated"] if v["constraint"] == "yield_to_vru"]  # type: ignore[attr-defined]
     assert v["hard"] and v["probability"] >= 0.5
-    assert any("!Seen(ped7)" in b and "Crossing@-" in b for b in v["because"]), v["because"]
+    assert any("!Seen(ped7)" in b and "Conflict@-" in b for b in v["because"]), v["because"]
     # The RSS constraint the pedestrian's gap put in force is remembered, the first hidden step, the same way.
     (brake,) = [v for v in decisions[3]["violated"] if v["constraint"] == "rss_brake"]  # type: ignore[attr-defined]
     assert brake["hard"] and brake["probability"] >= 0.5
