@@ -152,6 +152,8 @@ def make_store(settings: LogicSettings) -> WindowStore:
             prefix=settings.redis_prefix,
             timeout_s=settings.redis_timeout_s,
             max_connections=settings.redis_max_connections,
+            wait_replicas=settings.redis_wait_replicas,
+            wait_timeout_s=settings.redis_wait_timeout_s,
         )
     return MemoryWindowStore(max_sessions=settings.memory_max_sessions)
 

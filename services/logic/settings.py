@@ -227,6 +227,17 @@ class LogicSettings(BaseSettings):
     redis_max_connections: int = Field(default=256, ge=1)
     """Connection pool size per process; a step waits at most redis_timeout_s for a free connection."""
 
+    redis_wait_replicas: int = Field(default=0, ge=0, le=16)
+    """Durability over latency: after each window write, WAIT until this many replicas acknowledge it (at most
+    redis_wait_timeout_s); a step not acknowledged in time is answered degraded. Redis replicates
+    asynchronously, so with 0 (the default) a failover can lose the last steps a dead master accepted; with 1
+    an answer that is not degraded names a step that one replica holds. Costs one replica round trip per step
+    (see bench/results/failover.md); standalone mode then uses redis-py instead of the pipelined client."""
+
+    redis_wait_timeout_s: float = Field(default=0.05, gt=0.0)
+    """Longest WAIT for the replicas' acknowledgement (GUARDAD_LOGIC_REDIS_WAIT_REPLICAS > 0); under
+    redis_timeout_s, which bounds the whole call."""
+
     memory_max_sessions: int = Field(default=100_000, ge=1)
     """Most sessions the memory store keeps (the least recently used is evicted)."""
 
@@ -240,6 +251,17 @@ class LogicSettings(BaseSettings):
 
     tracker_max_missed_steps: int = Field(default=3, ge=0)
     """Steps a vanished track stays recoverable (and counts as recently seen)."""
+
+    @field_validator("redis_wait_timeout_s")
+    @classmethod
+    def _wait_under_call_bound(cls, value: float, info: ValidationInfo) -> float:
+        bound = info.data.get("redis_timeout_s")
+        if bound is not None and value >= bound:
+            raise ValueError(
+                f"GUARDAD_LOGIC_REDIS_WAIT_TIMEOUT_S ({value}) must be under GUARDAD_LOGIC_REDIS_TIMEOUT_S "
+                f"({bound}), which bounds the write and its WAIT together"
+            )
+        return value
 
     @field_validator("redis_cluster_nodes", "redis_sentinels", mode="before")
     @classmethod

@@ -8,16 +8,26 @@ Key layout: ``{prefix}{tenant:session}:window``, a sorted set whose members are 
 The braces are a Cluster hash tag (tenant and session are escaped so the tag is unambiguous). A step is one
 member, so it is written and read whole; the window's newest member is the last seq ever accepted (trimming
 drops the oldest only), so a single key per session is enough, and every script touches that one key.
+
+Durability: Redis replicates asynchronously, so a master that dies can take its last writes with it (the
+replica promoted in its place never saw them). With ``wait_replicas`` > 0 every write is followed, on the
+same connection, by ``WAIT wait_replicas timeout``; a write not acknowledged by that many replicas in time
+raises :class:`NotReady` (the step is then answered degraded, so an answer that is not degraded names a step
+held by at least that many replicas). It costs one replica round trip per step and turns a lagging replica
+into degraded answers; redis-py's clients are used for it (the pipelined client shares one connection among
+all steps, and WAIT blocks a connection until it returns).
 """
 
 from __future__ import annotations
 
 import struct
+from collections.abc import Callable
 from typing import Any, NoReturn
 
 from redis import exceptions as rx
 from redis.asyncio import Redis
 from redis.asyncio.cluster import RedisCluster
+from redis.exceptions import NoScriptError, ResponseError
 
 from services.core.errors import InvalidInput, NotReady
 from services.logic.store.base import (
@@ -128,12 +138,22 @@ class RedisWindowStore(WindowStore):
         *,
         prefix: str = "guardad:",
         owns_client: bool = True,
+        wait_replicas: int = 0,
+        wait_timeout_s: float = 0.05,
     ) -> None:
         if "{" in prefix or "}" in prefix:
             raise InvalidInput(f"key prefix must not contain braces (they delimit the hash tag): {prefix!r}")
+        if wait_replicas < 0 or wait_timeout_s <= 0:
+            raise InvalidInput("wait_replicas must be >= 0 and wait_timeout_s > 0")
+        if wait_replicas and isinstance(client, PipelinedRedis):
+            raise InvalidInput(
+                "WAIT needs a redis-py client (it blocks the pipelined client's one connection)"
+            )
         self._client = client
         self._prefix = prefix
         self._owns_client = owns_client
+        self._wait_replicas = wait_replicas
+        self._wait_ms = max(1, round(wait_timeout_s * 1000))  # WAIT's 0 would mean "forever"
         # EVALSHA, with SCRIPT LOAD and a second try when the server answers NOSCRIPT (restart, failover).
         self._scripts = {"append": _APPEND, "replace": _REPLACE}
         if not isinstance(client, PipelinedRedis):
@@ -148,6 +168,8 @@ class RedisWindowStore(WindowStore):
         timeout_s: float = 0.05,
         connect_timeout_s: float | None = None,
         max_connections: int = 64,
+        wait_replicas: int = 0,
+        wait_timeout_s: float = 0.05,
     ) -> RedisWindowStore:
         """A store on the standalone Redis at ``url``; see :meth:`from_topology`."""
         return cls.from_topology(
@@ -156,6 +178,8 @@ class RedisWindowStore(WindowStore):
             timeout_s=timeout_s,
             connect_timeout_s=connect_timeout_s,
             max_connections=max_connections,
+            wait_replicas=wait_replicas,
+            wait_timeout_s=wait_timeout_s,
         )
 
     @classmethod
@@ -167,11 +191,15 @@ class RedisWindowStore(WindowStore):
         timeout_s: float = 0.05,
         connect_timeout_s: float | None = None,
         max_connections: int = 64,
+        wait_replicas: int = 0,
+        wait_timeout_s: float = 0.05,
     ) -> RedisWindowStore:
         """A store with its own connection(s). ``timeout_s`` bounds each call (and, with redis-py, the wait for
         a pooled connection); ``connect_timeout_s`` (default: ``timeout_s``) bounds opening a connection.
-        ``max_connections`` sizes redis-py's pool (per node in a cluster; unused by the pipelined client)."""
-        if topology.mode == "standalone":
+        ``max_connections`` sizes redis-py's pool (per node in a cluster; unused by the pipelined client).
+        ``wait_replicas`` > 0: each write waits (``wait_timeout_s`` at most) for that many replicas to
+        acknowledge it (see the module's docstring)."""
+        if topology.mode == "standalone" and not wait_replicas:
             pipelined = PipelinedRedis.from_url(
                 topology.url, timeout_s=timeout_s, connect_timeout_s=connect_timeout_s
             )
@@ -183,7 +211,7 @@ class RedisWindowStore(WindowStore):
             connect_timeout_s=connect_timeout_s,
             max_connections=max_connections,
         )
-        return cls(client, prefix=prefix)
+        return cls(client, prefix=prefix, wait_replicas=wait_replicas, wait_timeout_s=wait_timeout_s)
 
     def redis_key(self, key: SessionKey) -> str:
         """The Redis key holding ``key``'s window."""
@@ -225,7 +253,7 @@ class RedisWindowStore(WindowStore):
             max(1, round(ttl_s * 1000)),
             expected_head,
         )
-        reply = await self._run("append", self.redis_key(key), args)
+        reply = await self._write("append", self.redis_key(key), args, wrote=lambda r: r[0] == b"APPENDED")
         status, existing, last_seq = reply
         return AppendResult(
             AppendStatus(status.decode()),
@@ -237,7 +265,7 @@ class RedisWindowStore(WindowStore):
         if new.seq != previous.seq:
             raise InvalidInput("a replacement keeps the seq of the step it replaces")
         args = (_pack(previous)[0], new.seq, _pack(new)[0])
-        return bool(await self._run("replace", self.redis_key(key), args))
+        return bool(await self._write("replace", self.redis_key(key), args, wrote=bool))
 
     async def reset(self, key: SessionKey) -> bool:
         try:
@@ -265,6 +293,63 @@ class RedisWindowStore(WindowStore):
                 await self._client.close()
             else:
                 await self._client.aclose()
+
+    async def _write(
+        self, script: str, key: str, args: tuple[Any, ...], *, wrote: Callable[[Any], bool]
+    ) -> Any:
+        """Run a writing script; with ``wait_replicas``, WAIT for the replicas when ``wrote(reply)`` says it
+        wrote (a replay or a refusal writes nothing, so it has nothing to wait for)."""
+        if not self._wait_replicas:
+            return await self._run(script, key, args)
+        try:
+            reply, acked = await self._run_and_wait(script, key, args)
+        except REDIS_UNAVAILABLE as exc:
+            _unavailable(script, exc)
+        if wrote(reply) and (acked is None or acked < self._wait_replicas):
+            raise NotReady(
+                f"redis window store: {script} not acknowledged by {self._wait_replicas} replica(s) within "
+                f"{self._wait_ms} ms ({'the node changed' if acked is None else f'{acked} did'}); it may be lost "
+                "in a failover"
+            )
+        return reply
+
+    async def _run_and_wait(self, script: str, key: str, args: tuple[Any, ...]) -> tuple[Any, int | None]:
+        """EVALSHA then WAIT on one connection (a pipeline: one round trip, in order), loading the script
+        once on NOSCRIPT. Returns the script's reply and how many replicas acknowledged it (None when a
+        cluster's slot moved meanwhile: the WAIT may have run on another node than the write)."""
+        assert not isinstance(self._client, PipelinedRedis)
+        source = self._scripts[script]
+        client = self._client
+        for attempt in range(2):
+            pipe: Any = client.pipeline(transaction=False)
+            pipe.execute_command("EVALSHA", source.sha, 1, key, *args)
+            node: str | None = None
+            if isinstance(client, RedisCluster):
+                await client.initialize()  # the slot map (a no-op once loaded)
+                master = client.get_node_from_key(key)  # WAIT must run on the connection of the slot's master
+                if master is None:
+                    raise rx.SlotNotCoveredError(f"no master for the slot of {key!r}")
+                node = master.name
+                pipe.execute_command("WAIT", self._wait_replicas, self._wait_ms, target_nodes=master)
+            else:
+                pipe.execute_command("WAIT", self._wait_replicas, self._wait_ms)
+            reply, acked = await pipe.execute(raise_on_error=False)
+            if isinstance(reply, NoScriptError) and attempt == 0:
+                await self._client.script_load(source.source)  # a cluster loads it on every master
+                continue
+            if isinstance(reply, BaseException):
+                raise reply
+            if isinstance(acked, ResponseError):
+                return reply, None  # e.g. the node became a replica: nothing says the write is replicated
+            if isinstance(acked, BaseException):
+                raise acked
+            if (
+                isinstance(client, RedisCluster)
+                and getattr(client.get_node_from_key(key), "name", None) != node
+            ):
+                return reply, None
+            return reply, int(acked)
+        raise AssertionError("unreachable")
 
     async def _run(self, script: str, key: str, args: tuple[Any, ...]) -> Any:
         """Run one of the store's Lua scripts on ``key``: EVALSHA, and on NOSCRIPT load it and retry once."""
