@@ -490,14 +490,17 @@ def _pinned(cpus: set[int] | None) -> Callable[[], None] | None:
 
 
 class _Server:
-    def __init__(self, *args: str, cpus: set[int] | None, log: Path) -> None:
+    def __init__(
+        self, *args: str, cpus: set[int] | None, log: Path, env: dict[str, str] | None = None
+    ) -> None:
+        """``env``: more GUARDAD_ settings for the server (e.g. the Redis mode and its nodes)."""
         from tests.redis_server import free_port
 
         self.port, self.grpc_port = free_port(), free_port()
         argv = [sys.executable, "-m", "bench.gateway", "serve", "--port", str(self.port)]
         argv += ["--grpc-port", str(self.grpc_port), *args]
         self.log = log.open("ab")
-        env = {**os.environ, "PYTHONPATH": str(ROOT)}
+        env = {**os.environ, **(env or {}), "PYTHONPATH": str(ROOT)}
         self.proc = subprocess.Popen(
             argv, cwd=ROOT, env=env, stdout=self.log, stderr=self.log, preexec_fn=_pinned(cpus)
         )

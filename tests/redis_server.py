@@ -266,6 +266,24 @@ class RedisClusterServers(_Servers):
 
     MASTERS = 3
 
+    def __init__(self, *, node_timeout_ms: int = 5000) -> None:
+        super().__init__()
+        self.node_timeout_ms = node_timeout_ms  # how long a node is unreachable before its replica takes over
+
+    def server(self, port: int) -> RedisServer:
+        """The node listening on ``port``."""
+        return next(s for s in self.servers if s.port == port)
+
+    def replica_of(self, port: int) -> int:
+        """The port of the replica of the master on ``port``."""
+        for other in self.ports:
+            if other != port:
+                with sync_client(other) as client:
+                    role = client.execute_command("ROLE")
+                if role[0] == b"slave" and int(role[2]) == port:
+                    return other
+        raise RuntimeError(f"the master on port {port} has no replica")
+
     @property
     def nodes(self) -> list[str]:
         """Every node as ``host:port`` (the seed list the store's settings take)."""
@@ -297,7 +315,7 @@ class RedisClusterServers(_Servers):
 
     def start(self) -> None:
         args = ["--cluster-enabled", "yes", "--cluster-config-file", "nodes.conf",
-                "--cluster-node-timeout", "5000"]  # fmt: skip
+                "--cluster-node-timeout", str(self.node_timeout_ms)]  # fmt: skip
         for _ in range(self.MASTERS * 2):
             self._start(lambda: RedisServer(free_cluster_port(), args=args))
         cli = shutil.which("redis-cli")
@@ -315,6 +333,14 @@ class RedisClusterServers(_Servers):
         # the others before a client's CLUSTER SLOTS is trustworthy.
         for port in self.ports:
             wait_for(f"cluster node {port} reports cluster_state ok", lambda port=port: self._node_ok(port))
+        # And every replica in sync with its master (else a WAIT for it times out).
+        for port in self.ports:
+            wait_for(f"cluster node {port} in sync with its master", lambda port=port: self._synced(port))
+
+    def _synced(self, port: int) -> bool:
+        with sync_client(port) as client:
+            info = client.info("replication")
+        return info["role"] == "master" or info.get("master_link_status") == "up"
 
     def _node_ok(self, port: int) -> bool:
         with sync_client(port) as client:
@@ -332,6 +358,14 @@ class RedisSentinelServers(_Servers):
     SERVICE = "guardad-test"
     REPLICAS = 2
     SENTINELS = 3
+
+    def __init__(self, *, down_after_ms: int = 5000) -> None:
+        super().__init__()
+        self.down_after_ms = down_after_ms  # how long the master is unreachable before the sentinels act
+
+    @property
+    def replicas(self) -> list[RedisServer]:
+        return self.servers[1 : 1 + self.REPLICAS]
 
     @property
     def master(self) -> RedisServer:
@@ -355,7 +389,7 @@ class RedisSentinelServers(_Servers):
         wait_for("both replicas in sync with the master", lambda: self._replicas_synced(master.port))
         config = (
             f"sentinel monitor {self.SERVICE} {HOST} {master.port} 2\n"
-            f"sentinel down-after-milliseconds {self.SERVICE} 5000\n"
+            f"sentinel down-after-milliseconds {self.SERVICE} {self.down_after_ms}\n"
             f"sentinel failover-timeout {self.SERVICE} 10000\n"
         )
         for _ in range(self.SENTINELS):
