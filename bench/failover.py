@@ -4,8 +4,8 @@ a Sentinel-managed master (issue #17, item 3).
 Each run starts its own topology on free loopback ports (tests/redis_server.py, failure detection shortened to
 ``NODE_TIMEOUT_MS``) and a gateway process with ``GUARDAD_WORKERS=2`` (bench/gateway.py's server: embedded,
 auth on, the inspector off), then drives ``sessions`` vehicles over REST, each sending its steps in order at
-a steady rate. After ``warmup_s`` one master is SIGKILLed (optionally after its replica was stopped for
-``lag_s``, so the replica is behind: the writes a failover can lose); the killed node is restarted a second
+a steady rate. After ``warmup_s`` one master is SIGKILLed (optionally after its replica was stopped and
+its link dropped for ``lag_s``, so the replica is behind: the writes a failover can lose); the killed node is restarted a second
 after the promotion, as a supervisor would. Measured:
 
 - the topology's own failover time (kill -> a replica reports role master) and the answers' recovery (kill ->
@@ -281,6 +281,10 @@ async def run_failover(
                 if lag_s > 0:
                     lagging = next(s for s in topology.servers if s.port == replicas[0])
                     lagging.pause()
+                    # And the link dropped: what the master sends from now on waits in no socket buffer (a
+                    # killed process's unsent socket data still reaches a stopped peer on loopback).
+                    with redis.Redis(host=HOST, port=victim_port, socket_timeout=2.0) as master:
+                        master.execute_command("CLIENT", "KILL", "TYPE", "replica")
                     await asyncio.sleep(lag_s)
                 clock.killed_at = time.monotonic()
                 victim.kill()
@@ -394,9 +398,10 @@ def _markdown(r: dict[str, Any]) -> str:
         "in time even before a fault), each session's steps in order. After 4 s one master is SIGKILLed; the "
         f"topologies detect it after {NODE_TIMEOUT_MS} ms (cluster-node-timeout, sentinel "
         "down-after-milliseconds); the killed node is restarted 1 s after the promotion and rejoins as a "
-        "replica. 'lag' stops the master's replica (SIGSTOP) for that long before the kill and resumes it "
-        "with the kill: the replica is behind, as on a slow link, and the writes it missed are what a "
-        "failover loses.\n\n"
+        "replica. 'lag' stops the master's replica (SIGSTOP) and drops its replication link (CLIENT KILL "
+        "TYPE replica) for that long before the kill, and resumes it with the kill: the replica is behind, "
+        "as behind a partition, and the writes it missed are what a failover loses. The run shared the "
+        "machine with other work (the load averages above), so its latencies are the loaded machine's.\n\n"
         "| topology | WAIT replicas | lag s | requests | 5xx | failed | failover s | recovered s (after "
         "failover) | degraded after kill (sessions) | lost steps | corrupted windows | stored though degraded "
         "| retry same decision (first answer not degraded; degraded) | steady median / p99 ms |\n"
