@@ -230,8 +230,9 @@ class LogicSettings(BaseSettings):
     redis_wait_replicas: int = Field(default=0, ge=0, le=16)
     """Durability over latency: after each window write, WAIT until this many replicas acknowledge it (at most
     redis_wait_timeout_s); a step not acknowledged in time is answered degraded. Redis replicates
-    asynchronously, so with 0 (the default) a failover can lose the last steps a dead master accepted; with 1
-    an answer that is not degraded names a step that one replica holds. Costs one replica round trip per step
+    asynchronously, so with 0 (the default) a failover can lose the last steps a dead master accepted; set to
+    the number of replicas per master, an answer that is not degraded names a step every replica holds (Sentinel
+    may promote a replica other than one that acknowledged). Costs one replica round trip per step
     (see bench/results/failover.md); standalone mode then uses redis-py instead of the pipelined client."""
 
     redis_wait_timeout_s: float = Field(default=0.05, gt=0.0)

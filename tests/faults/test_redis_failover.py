@@ -38,8 +38,10 @@ async def test_cluster_master_killed_with_its_replica_behind_loses_no_acknowledg
 
 
 async def test_sentinel_master_killed_loses_no_acknowledged_step() -> None:
+    # WAIT for both replicas: Sentinel promotes the replica it last saw furthest ahead (its INFO may be a
+    # second old), not necessarily the one that acknowledged; with WAIT 1 a loaded run lost a few steps.
     result = await run_failover(
-        "sentinel", wait_replicas=1, sessions=SESSIONS, rate=RATE, warmup_s=2.0, after_s=2.0
+        "sentinel", wait_replicas=2, sessions=SESSIONS, rate=RATE, warmup_s=2.0, after_s=2.0
     )
     check(result)
     assert result["lost_steps"] == 0, result["lost_samples"]
