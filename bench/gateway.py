@@ -123,7 +123,7 @@ async def serve_bare(server: Any) -> None:
     async def ready() -> dict[str, str]:
         return {"status": "ready"}
 
-    def grpc_factory(address: str) -> tuple[grpc.aio.Server, int]:
+    def grpc_factory(address: str, credentials: grpc.ServerCredentials | None) -> tuple[grpc.aio.Server, int]:
         async def check(request: bytes, context: Any) -> bytes:
             return grpc_payload
 
@@ -132,6 +132,8 @@ async def serve_bare(server: Any) -> None:
         )
         grpc_server = grpc.aio.server()
         grpc_server.add_generic_rpc_handlers((handler,))
+        if credentials is not None:
+            return grpc_server, grpc_server.add_secure_port(address, credentials)
         return grpc_server, grpc_server.add_insecure_port(address)
 
     async def close() -> None:

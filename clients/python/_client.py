@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import base64
 import random
+import ssl
 import time
 from collections.abc import Awaitable, Callable, Mapping, Sequence
 from typing import Any, Literal, TypeVar
@@ -89,11 +90,45 @@ class _Base:
         timeout_s: float = 2.0,
         retries: int = 2,
         backoff_s: float = 0.05,
+        tls_ca_file: str | None = None,
+        tls_cert_file: str | None = None,
+        tls_key_file: str | None = None,
+        grpc_tls: bool | None = None,
     ) -> None:
+        """``tls_ca_file``: the CA the server's certificate is verified against (default: the system's);
+        ``tls_cert_file`` / ``tls_key_file``: a client certificate for a server that requires mutual TLS.
+        gRPC runs over TLS when ``grpc_tls`` says so, by default when ``url`` is https or a TLS file is given;
+        REST follows the ``url``'s scheme."""
         self.url, self.transport, self.grpc_target = url.rstrip("/"), transport, grpc_target
         self.timeout_s, self.retries, self.backoff_s = timeout_s, retries, backoff_s
         self.headers = {"authorization": f"Bearer {api_key}"} if api_key else {}
         self.metadata = tuple(self.headers.items())
+        if (tls_cert_file is None) != (tls_key_file is None):
+            raise ValueError("a client certificate needs both tls_cert_file and tls_key_file")
+        self.tls_files = (tls_ca_file, tls_cert_file, tls_key_file)
+        if grpc_tls is None:
+            grpc_tls = self.url.startswith("https://") or any(self.tls_files)
+        self.grpc_tls = grpc_tls
+
+    def _verify(self) -> ssl.SSLContext | bool:
+        """httpx's ``verify``: the system's CAs unless a CA file or a client certificate is given."""
+        ca, cert, key = self.tls_files
+        if ca is None and cert is None:
+            return True
+        context = ssl.create_default_context(cafile=ca)
+        if cert is not None and key is not None:
+            context.load_cert_chain(cert, key)
+        return context
+
+    def _grpc_credentials(self) -> grpc.ChannelCredentials:
+        def read(path: str | None) -> bytes | None:
+            if path is None:
+                return None
+            with open(path, "rb") as f:
+                return f.read()
+
+        ca, cert, key = self.tls_files
+        return grpc.ssl_channel_credentials(read(ca), read(key), read(cert))
 
     def _delay(self, attempt: int, error: Exception) -> float | None:
         """The wait before retry ``attempt + 1`` after ``error``, or None not to retry: only retryable
@@ -122,12 +157,18 @@ class GuardClient(_Base):
 
     def __init__(self, url: str = "http://127.0.0.1:8080", **kw: Any) -> None:
         super().__init__(url, **kw)
-        self._http = httpx.Client(base_url=self.url, timeout=self.timeout_s, headers=self.headers)
+        self._http = httpx.Client(
+            base_url=self.url, timeout=self.timeout_s, headers=self.headers, verify=self._verify()
+        )
         self._channel: grpc.Channel | None = None
 
     def _stub(self) -> gateway_pb2_grpc.GuardStub:
         if self._channel is None:
-            self._channel = grpc.insecure_channel(self.grpc_target)
+            self._channel = (
+                grpc.secure_channel(self.grpc_target, self._grpc_credentials())
+                if self.grpc_tls
+                else grpc.insecure_channel(self.grpc_target)
+            )
         return gateway_pb2_grpc.GuardStub(self._channel)
 
     def _call(self, fn: Callable[[], T]) -> T:
@@ -196,12 +237,18 @@ class AsyncGuardClient(_Base):
 
     def __init__(self, url: str = "http://127.0.0.1:8080", **kw: Any) -> None:
         super().__init__(url, **kw)
-        self._http = httpx.AsyncClient(base_url=self.url, timeout=self.timeout_s, headers=self.headers)
+        self._http = httpx.AsyncClient(
+            base_url=self.url, timeout=self.timeout_s, headers=self.headers, verify=self._verify()
+        )
         self._channel: grpc.aio.Channel | None = None
 
     def _stub(self) -> gateway_pb2_grpc.GuardAsyncStub:
         if self._channel is None:
-            self._channel = grpc.aio.insecure_channel(self.grpc_target)
+            self._channel = (
+                grpc.aio.secure_channel(self.grpc_target, self._grpc_credentials())
+                if self.grpc_tls
+                else grpc.aio.insecure_channel(self.grpc_target)
+            )
         return gateway_pb2_grpc.GuardStub(self._channel)  # the aio flavour of the stub
 
     async def _call(self, fn: Callable[[], Awaitable[T]]) -> T:

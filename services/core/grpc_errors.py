@@ -133,9 +133,10 @@ def build_grpc_server(
     *,
     max_message_bytes: int = 64 * 1024 * 1024,
     interceptors: Sequence[grpc.aio.ServerInterceptor] = (),
+    credentials: grpc.ServerCredentials | None = None,
 ) -> tuple[grpc.aio.Server, int]:
     """A grpc.aio server (not started) with the error interceptor, health and reflection, bound to
-    ``address``; returns it with the bound port (useful with port 0). ``register`` adds the servicers,
+    ``address`` (over TLS with ``credentials``, else plaintext); returns it with the bound port (useful with port 0). ``register`` adds the servicers,
     ``services`` are their full names (for health and reflection)."""
     # gRPC's 4 MiB default would refuse frames and batches the services' own limits accept; those limits
     # (bytes, pixels, batch size) answer first, with their reasons.
@@ -155,5 +156,5 @@ def build_grpc_server(
         (*services, health_pb2.DESCRIPTOR.services_by_name["Health"].full_name, reflection.SERVICE_NAME),
         server,
     )
-    port = server.add_insecure_port(address)
+    port = server.add_secure_port(address, credentials) if credentials else server.add_insecure_port(address)
     return server, port

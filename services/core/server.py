@@ -15,10 +15,12 @@ from fastapi import FastAPI
 
 from services.core.errors import GuardError
 from services.core.settings import ServerSettings
+from services.core.tls import ServerTls
 
 log = logging.getLogger("guardad")
 
-GrpcFactory = Callable[[str], tuple[grpc.aio.Server, int]]
+#: Builds a service's gRPC server bound to an address, over TLS with the credentials (None: plaintext).
+GrpcFactory = Callable[[str, grpc.ServerCredentials | None], tuple[grpc.aio.Server, int]]
 
 
 async def serve_rest_and_grpc(
@@ -29,21 +31,41 @@ async def serve_rest_and_grpc(
     close: Callable[[], Awaitable[None]],
     reload: Callable[[], Awaitable[object]] | None = None,
 ) -> None:
-    """Serve ``app`` on ``server.port`` and the gRPC server on ``server.grpc_port``; ``close`` the core after.
-    With ``reload``, SIGHUP runs it (the rules' reload: its outcome is logged, the server keeps serving)."""
+    """Serve ``app`` on ``server.port`` and the gRPC server on ``server.grpc_port`` (both over TLS when
+    ``GUARDAD_TLS_CERT_FILE`` is set); ``close`` the core after. With ``reload``, SIGHUP runs it (the rules'
+    reload: its outcome is logged, the server keeps serving)."""
     if reload is not None:
         on_sighup(reload)
     try:
-        grpc_server, grpc_port = grpc_factory(f"{server.host}:{server.grpc_port}")
+        tls = ServerTls.from_settings(server)
+        grpc_server, grpc_port = grpc_factory(
+            f"{server.host}:{server.grpc_port}", tls.grpc_credentials() if tls is not None else None
+        )
         await grpc_server.start()
-        print(f"guardad {name}: gRPC on {server.host}:{grpc_port}", file=sys.stderr, flush=True)
-        rest = uvicorn.Server(uvicorn.Config(app, host=server.host, port=server.port, log_level="info"))
+        print(
+            f"guardad {name}: gRPC{describe(tls)} on {server.host}:{grpc_port}", file=sys.stderr, flush=True
+        )
+        rest = rest_server(app, server, tls)
         try:
             await rest.serve(sockets=rest_sockets(server))
         finally:
             await grpc_server.stop(1.0)
     finally:
         await close()
+
+
+def rest_server(app: FastAPI, server: ServerSettings, tls: ServerTls | None) -> uvicorn.Server:
+    """The uvicorn server of ``app`` on ``server.host:server.port``, serving HTTPS with ``tls``."""
+    config = uvicorn.Config(app, host=server.host, port=server.port, log_level="info")
+    if tls is not None:
+        config.load()
+        config.ssl = tls.rest_context()  # ours: it follows the files as they are reloaded
+    return uvicorn.Server(config)
+
+
+def describe(tls: ServerTls | None) -> str:
+    """How a server's port is secured, for its start-up line."""
+    return "" if tls is None else " (mutual TLS)" if tls.mutual else " (TLS)"
 
 
 def on_sighup(reload: Callable[[], Awaitable[object]]) -> None:

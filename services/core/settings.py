@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from pydantic import Field
+from pathlib import Path
+
+from pydantic import Field, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -25,7 +27,40 @@ class ServerSettings(BaseSettings):
     workers: int = Field(default=1, ge=1, le=64)
     """Server processes sharing the ports (SO_REUSEPORT: the kernel spreads connections over them), to use
     several cores on one host. More than 1 needs fixed ports and shared state (the Redis session store);
-    metrics and rate limits are then per worker. With Kubernetes prefer 1 and more replicas."""
+    rate limits are then per worker, metrics are gathered from all workers (see ``metrics_dir``). With
+    Kubernetes prefer 1 and more replicas."""
+
+    metrics_dir: Path | None = None
+    """With more than 1 worker: the directory where the workers keep their metrics (Prometheus multiprocess
+    mode), so one scrape of /metrics on any worker sees them all; emptied at start. Default: a fresh temporary
+    directory, removed at exit."""
 
     max_body_bytes: int = Field(default=8 * 1024 * 1024, ge=1024)
     """Largest request body accepted, in bytes (larger ones get 413 before they are parsed)."""
+
+    tls_cert_file: Path | None = None
+    """PEM certificate (chain) of this server; with ``tls_key_file`` both ports serve TLS only (HTTPS and
+    gRPC over TLS). Unset: plaintext. Reloaded without a restart when the file changes."""
+
+    tls_key_file: Path | None = None
+    """PEM private key of ``tls_cert_file``."""
+
+    tls_client_ca_file: Path | None = None
+    """PEM CA bundle for mutual TLS: set, every client (REST and gRPC) must present a certificate this CA
+    signed, or the handshake is refused (between services). Unset: no client certificate is asked for (the
+    gateway's callers authenticate with API keys)."""
+
+    tls_reload_check_s: float = Field(default=5.0, ge=0.0)
+    """How often, at most, a new TLS handshake checks whether the certificate, key or client CA files changed
+    (0: at every handshake); changed files are validated and take effect for new connections, a set that does
+    not load is logged and the old one stays."""
+
+    @model_validator(mode="after")
+    def _tls_files(self) -> ServerSettings:
+        if (self.tls_cert_file is None) != (self.tls_key_file is None):
+            raise ValueError("GUARDAD_TLS_CERT_FILE and GUARDAD_TLS_KEY_FILE are set together")
+        if self.tls_client_ca_file is not None and self.tls_cert_file is None:
+            raise ValueError(
+                "GUARDAD_TLS_CLIENT_CA_FILE (mutual TLS) needs GUARDAD_TLS_CERT_FILE and _KEY_FILE"
+            )
+        return self

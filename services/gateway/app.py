@@ -44,19 +44,20 @@ async def build_gateway(
     revision = revision or RevisionSettings()
     registry = CollectorRegistry()
     timeout = gateway.remote_timeout_s
+    tls = gateway.client_tls()
     logic_port: LogicPort = (
-        GrpcLogicClient(gateway.logic_target, timeout_s=timeout)
+        GrpcLogicClient(gateway.logic_target, timeout_s=timeout, tls=tls)
         if gateway.logic_target
         else LogicCore.from_settings(logic, metrics=LogicMetrics(registry))
     )
     revision_port: RevisionPort = (
-        GrpcRevisionClient(gateway.revision_target, settings=revision)
+        GrpcRevisionClient(gateway.revision_target, settings=revision, tls=tls)
         if gateway.revision_target
         else RevisionCore.from_settings(revision)
     )
     perception_port: PerceptionPort | None = None
     if gateway.perception_target:
-        perception_port = GrpcPerceptionClient(gateway.perception_target, timeout_s=timeout)
+        perception_port = GrpcPerceptionClient(gateway.perception_target, timeout_s=timeout, tls=tls)
     elif gateway.perception:
         perception_core = PerceptionCore(perception or PerceptionSettings())
         try:

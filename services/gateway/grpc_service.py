@@ -118,14 +118,22 @@ class GuardServicer(gateway_pb2_grpc.GuardServicer):
             await abort(context, exc)
 
 
-def create_grpc_server(core: GatewayCore, address: str) -> tuple[grpc.aio.Server, int]:
-    """The Guard gRPC server (with health and reflection) bound to ``address``, not started, and its port."""
+def create_grpc_server(
+    core: GatewayCore, address: str, credentials: grpc.ServerCredentials | None = None
+) -> tuple[grpc.aio.Server, int]:
+    """The Guard gRPC server (with health and reflection) bound to ``address`` (over TLS with
+    ``credentials``), not started, and its port."""
 
     def register(server: grpc.aio.Server) -> None:
         gateway_pb2_grpc.add_GuardServicer_to_server(GuardServicer(core), server)
 
     return build_grpc_server(
-        address, register, [SERVICE_NAME], core.ready, interceptors=[RequestMetricsInterceptor(core.metrics)]
+        address,
+        register,
+        [SERVICE_NAME],
+        core.ready,
+        interceptors=[RequestMetricsInterceptor(core.metrics)],
+        credentials=credentials,
     )
 
 

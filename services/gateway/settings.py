@@ -5,8 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from services.core.tls import ClientTls
 
 
 class GatewaySettings(BaseSettings):
@@ -24,6 +26,17 @@ class GatewaySettings(BaseSettings):
 
     revision_target: str = ""
     """gRPC address of a remote revision service; empty runs it in process."""
+
+    tls_ca_file: Path | None = None
+    """PEM CA bundle the remote logic, perception and revision services' certificates are verified against;
+    set, the gateway calls them over TLS (their GUARDAD_TLS_CERT_FILE). Unset: plaintext."""
+
+    tls_cert_file: Path | None = None
+    """PEM client certificate the gateway presents to the remote services (mutual TLS: their
+    GUARDAD_TLS_CLIENT_CA_FILE); needs ``tls_ca_file`` and ``tls_key_file``."""
+
+    tls_key_file: Path | None = None
+    """PEM private key of ``tls_cert_file``."""
 
     remote_timeout_s: float = Field(default=1.0, gt=0.0)
     """Bound on each call to a remote logic or perception service (revision is bounded by its deadline)."""
@@ -93,3 +106,21 @@ class GatewaySettings(BaseSettings):
 
     history_subscriber_queue: int = Field(default=64, ge=1)
     """Live events buffered per event-stream subscriber; a slow one loses the oldest and is told to reload."""
+
+    @model_validator(mode="after")
+    def _tls_files(self) -> GatewaySettings:
+        if (self.tls_cert_file is None) != (self.tls_key_file is None):
+            raise ValueError(
+                "GUARDAD_GATEWAY_TLS_CERT_FILE and GUARDAD_GATEWAY_TLS_KEY_FILE are set together"
+            )
+        if self.tls_cert_file is not None and self.tls_ca_file is None:
+            raise ValueError(
+                "a client certificate (GUARDAD_GATEWAY_TLS_CERT_FILE) needs GUARDAD_GATEWAY_TLS_CA_FILE"
+            )
+        return self
+
+    def client_tls(self) -> ClientTls | None:
+        """How the gateway secures its calls to the remote services (None: plaintext)."""
+        if self.tls_ca_file is None:
+            return None
+        return ClientTls(self.tls_ca_file, self.tls_cert_file, self.tls_key_file)

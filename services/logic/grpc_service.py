@@ -76,10 +76,13 @@ class LogicServicer(logic_pb2_grpc.LogicServicer):
         return rules_to_proto(await self.core.rules())
 
 
-def create_grpc_server(core: LogicCore, address: str) -> tuple[grpc.aio.Server, int]:
-    """The Logic gRPC server (with health and reflection) bound to ``address``, not started, and its port."""
+def create_grpc_server(
+    core: LogicCore, address: str, credentials: grpc.ServerCredentials | None = None
+) -> tuple[grpc.aio.Server, int]:
+    """The Logic gRPC server (with health and reflection) bound to ``address`` (over TLS with
+    ``credentials``), not started, and its port."""
 
     def register(server: grpc.aio.Server) -> None:
         logic_pb2_grpc.add_LogicServicer_to_server(LogicServicer(core), server)
 
-    return build_grpc_server(address, register, [SERVICE_NAME], core.ready)
+    return build_grpc_server(address, register, [SERVICE_NAME], core.ready, credentials=credentials)

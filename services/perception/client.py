@@ -6,6 +6,7 @@ import grpc
 import grpc.aio
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
+from services.core.tls import ClientTls, aio_channel
 from services.logic.client import call_with_retry
 from services.perception.convert import result_from_proto
 from services.perception.core import PerceptionResult
@@ -16,11 +17,12 @@ _MAX_MESSAGE = 64 * 1024 * 1024
 
 
 class GrpcPerceptionClient:
-    def __init__(self, target: str, *, timeout_s: float = 1.0) -> None:
+    def __init__(self, target: str, *, timeout_s: float = 1.0, tls: ClientTls | None = None) -> None:
         self.timeout_s = timeout_s
-        self._channel = grpc.aio.insecure_channel(
+        self._channel = aio_channel(
             target,
-            options=[
+            tls,
+            [
                 ("grpc.max_send_message_length", _MAX_MESSAGE),
                 ("grpc.max_receive_message_length", _MAX_MESSAGE),
                 ("grpc.lb_policy_name", "round_robin"),  # spread over every address a dns:/// target has

@@ -40,8 +40,11 @@ class PerceptionServicer(perception_pb2_grpc.PerceptionServicer):
         return perception_pb2.DetectBatchResponse(results=[result_to_proto(r) for r in results])
 
 
-def create_grpc_server(core: PerceptionCore, address: str) -> tuple[grpc.aio.Server, int]:
-    """The Perception gRPC server (health, reflection) bound to ``address``, not started, and its port."""
+def create_grpc_server(
+    core: PerceptionCore, address: str, credentials: grpc.ServerCredentials | None = None
+) -> tuple[grpc.aio.Server, int]:
+    """The Perception gRPC server (health, reflection) bound to ``address`` (over TLS with
+    ``credentials``), not started, and its port."""
 
     def register(server: grpc.aio.Server) -> None:
         perception_pb2_grpc.add_PerceptionServicer_to_server(PerceptionServicer(core), server)
@@ -49,4 +52,4 @@ def create_grpc_server(core: PerceptionCore, address: str) -> tuple[grpc.aio.Ser
     async def ready() -> bool:
         return core.ready
 
-    return build_grpc_server(address, register, [SERVICE_NAME], ready)
+    return build_grpc_server(address, register, [SERVICE_NAME], ready, credentials=credentials)

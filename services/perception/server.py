@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import sys
 
-import uvicorn
-
-from services.core.server import rest_sockets
+from services.core.server import describe, rest_server, rest_sockets
 from services.core.settings import ServerSettings
+from services.core.tls import ServerTls
 
 from .core import PerceptionCore
 from .grpc_service import create_grpc_server
@@ -25,21 +24,22 @@ async def serve(host: str, port: int, grpc_port: int) -> None:
     server = ServerSettings.model_validate(
         {**ServerSettings().model_dump(), "host": host, "port": port, "grpc_port": grpc_port}
     )
+    tls = ServerTls.from_settings(server)
     core = PerceptionCore(PerceptionSettings())
     try:
         await core.start()
         bare_ipv6 = ":" in server.host and not server.host.startswith("[")
         grpc_host = f"[{server.host}]" if bare_ipv6 else server.host
-        grpc_server, bound = create_grpc_server(core, f"{grpc_host}:{server.grpc_port}")
+        grpc_server, bound = create_grpc_server(
+            core, f"{grpc_host}:{server.grpc_port}", tls.grpc_credentials() if tls is not None else None
+        )
         await grpc_server.start()
         print(
-            f"guardad perception: {core.detector.name}; gRPC on {grpc_host}:{bound}",
+            f"guardad perception: {core.detector.name}; gRPC{describe(tls)} on {grpc_host}:{bound}",
             file=sys.stderr,
             flush=True,
         )
-        rest = uvicorn.Server(
-            uvicorn.Config(create_app(server, core), host=server.host, port=server.port, log_level="info")
-        )
+        rest = rest_server(create_app(server, core), server, tls)
         try:
             await rest.serve(sockets=rest_sockets(server))
         finally:

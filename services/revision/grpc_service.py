@@ -32,10 +32,13 @@ class RevisionServicer(revision_pb2_grpc.RevisionServicer):
         return revise_result_to_proto(result)
 
 
-def create_grpc_server(core: RevisionCore, address: str) -> tuple[grpc.aio.Server, int]:
-    """The Revision gRPC server (with health and reflection) bound to ``address``, not started, and its port."""
+def create_grpc_server(
+    core: RevisionCore, address: str, credentials: grpc.ServerCredentials | None = None
+) -> tuple[grpc.aio.Server, int]:
+    """The Revision gRPC server (with health and reflection) bound to ``address`` (over TLS with
+    ``credentials``), not started, and its port."""
 
     def register(server: grpc.aio.Server) -> None:
         revision_pb2_grpc.add_RevisionServicer_to_server(RevisionServicer(core), server)
 
-    return build_grpc_server(address, register, [SERVICE_NAME], core.ready)
+    return build_grpc_server(address, register, [SERVICE_NAME], core.ready, credentials=credentials)
