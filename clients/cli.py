@@ -90,6 +90,10 @@ async def _remote(args: argparse.Namespace, work: Callable[[Decide], Awaitable[i
         transport=transport,
         grpc_target=args.grpc or "127.0.0.1:50051",
         timeout_s=args.timeout,
+        tls_ca_file=args.ca_file,
+        tls_cert_file=args.cert_file,
+        tls_key_file=args.key_file,
+        grpc_tls=True if args.tls else None,
     ) as client:
 
         async def decide(request: CheckRequest) -> CheckResponse:
@@ -153,6 +157,14 @@ def _add_remote_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--grpc", metavar="HOST:PORT", help="a guard server's gRPC address (instead of --url)")
     p.add_argument("--api-key", help="API key for the server (Authorization: Bearer)")
     p.add_argument("--timeout", type=float, default=5.0, help="seconds per request to a server")
+    p.add_argument(
+        "--tls", action="store_true", help="gRPC over TLS (implied by an https --url or a TLS file)"
+    )
+    p.add_argument(
+        "--ca-file", help="PEM CA the server's certificate is verified against (default: the system's)"
+    )
+    p.add_argument("--cert-file", help="PEM client certificate, for a server that requires mutual TLS")
+    p.add_argument("--key-file", help="PEM key of --cert-file")
 
 
 def _check(args: argparse.Namespace) -> int:

@@ -22,6 +22,7 @@ def dependency_up_gauge(registry: CollectorRegistry) -> Gauge:
         "else 0; refreshed at each scrape and /health/deps call.",
         ["dependency"],
         registry=registry,
+        multiprocess_mode="mostrecent",  # several workers: the state the last check saw
     )
 
 

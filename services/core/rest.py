@@ -11,7 +11,7 @@ from typing import Any, Literal
 from fastapi import FastAPI, Request, Response
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
-from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, generate_latest
+from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry
 from pydantic import BaseModel
 from starlette.convertors import CONVERTOR_TYPES, Convertor, register_url_convertor
 from starlette.exceptions import HTTPException
@@ -19,6 +19,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from services.core.errors import GuardError, NotReady, RateLimited, error_name
 from services.core.health import DependencyCheck
+from services.core.metrics import exposition
 
 
 class FieldError(BaseModel):
@@ -63,14 +64,15 @@ METRICS_RESPONSES: dict[int | str, dict[str, Any]] = {
 def add_metrics_route(
     app: FastAPI, registry: CollectorRegistry, refresh: Callable[[], Awaitable[None]] | None = None
 ) -> None:
-    """``GET /metrics``: the service's Prometheus registry, in the text exposition format; ``refresh`` runs
-    first (the dependency gauge is checked at scrape time, not by a background task)."""
+    """``GET /metrics``: the service's Prometheus registry (every worker's, with several), in the text
+    exposition format; ``refresh`` runs first (the dependency gauge is checked at scrape time, not by a
+    background task)."""
 
     @app.get("/metrics", response_class=Response, responses=METRICS_RESPONSES)
     async def metrics() -> Response:
         if refresh is not None:
             await refresh()
-        return Response(generate_latest(registry), media_type=CONTENT_TYPE_LATEST)
+        return Response(exposition(registry), media_type=CONTENT_TYPE_LATEST)
 
 
 class _SessionIdConvertor(Convertor[str]):

@@ -6,7 +6,8 @@ forwards SIGTERM/SIGINT (and SIGHUP, the rules' reload) and, if a worker dies on
 manager (systemd, Kubernetes) restarts the whole server rather than running it short-handed.
 
 Workers share nothing in memory: state that must be shared (session windows, the inspector's history) has to
-live in Redis, and per-process limits (the rate limiter) and metrics are per worker.
+live in Redis, and per-process limits (the rate limiter) are per worker. Metrics are written to one directory
+(Prometheus multiprocess mode, :mod:`services.core.metrics`), so a scrape of any worker reports all of them.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from types import FrameType
 from typing import Any
 
 from services.core.errors import InvalidInput
+from services.core.metrics import multiprocess_directory
 from services.core.settings import ServerSettings
 
 Serve = Callable[[ServerSettings], Coroutine[Any, Any, None]]
@@ -71,20 +73,23 @@ def run_workers(server: ServerSettings, serve: Serve, *, log_level: str | None =
     previous = {s: signal.signal(s, stop) for s in (signal.SIGTERM, signal.SIGINT)}
     previous[signal.SIGHUP] = signal.signal(signal.SIGHUP, forward)
     try:
-        for child in children:
-            child.start()
-        print(f"guardad: {len(children)} workers on ports {server.port}/{server.grpc_port}", file=sys.stderr)
-        while not stopping and all(c.is_alive() for c in children):
-            time.sleep(_POLL_S)
-        failed = not stopping
-        if failed:
-            dead = [c for c in children if not c.is_alive()]
+        with multiprocess_directory(server.metrics_dir):  # the children inherit it: one scrape sees all
+            for child in children:
+                child.start()
             print(
-                f"guardad: worker {dead[0].name} exited with status {dead[0].exitcode}; stopping the others",
-                file=sys.stderr,
+                f"guardad: {len(children)} workers on ports {server.port}/{server.grpc_port}", file=sys.stderr
             )
-        _stop(children)
-        return 1 if failed else 0
+            while not stopping and all(c.is_alive() for c in children):
+                time.sleep(_POLL_S)
+            failed = not stopping
+            if failed:
+                dead = [c for c in children if not c.is_alive()]
+                print(
+                    f"guardad: worker {dead[0].name} exited with status {dead[0].exitcode}; stopping the others",
+                    file=sys.stderr,
+                )
+            _stop(children)
+            return 1 if failed else 0
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)

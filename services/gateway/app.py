@@ -8,8 +8,10 @@ from functools import partial
 from prometheus_client import CollectorRegistry
 
 from services.core.errors import NotReady
+from services.core.metrics import set_build_info
 from services.core.server import serve_rest_and_grpc
 from services.core.settings import ServerSettings
+from services.core.version import SERVER_VERSION
 from services.gateway.core import GatewayCore
 from services.gateway.grpc_service import create_grpc_server
 from services.gateway.inspector import Inspector
@@ -70,6 +72,8 @@ async def build_gateway(
             ) from exc
         perception_port = LocalPerception(perception_core)
     metrics = GatewayMetrics(registry)
+    if gateway.logic_target:  # the rules live in the logic service: this process decides with none
+        set_build_info(metrics.build_info, SERVER_VERSION, "")
     return GatewayCore(
         logic_port,
         revision=revision_port,

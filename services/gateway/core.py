@@ -124,8 +124,11 @@ class GatewayCore:
             )
         return response
 
-    async def check_batch(self, tenant: str, requests: Sequence[CheckInput]) -> list[BatchItem]:
-        """Each step in order (steps of one session must be in seq order); one step's error is its own."""
+    async def check_batch(
+        self, tenant: str, requests: Sequence[CheckInput], *, transport: str
+    ) -> list[BatchItem]:
+        """Each step in order (steps of one session must be in seq order); one step's error is its own
+        (counted in guardad_errors_total under ``transport``, as a failed request would be)."""
         if len(requests) > self.settings.max_batch_steps:
             raise TooLarge(
                 f"{len(requests)} steps in one batch; the limit is {self.settings.max_batch_steps}"
@@ -136,7 +139,7 @@ class GatewayCore:
             try:
                 items.append(BatchItem(decision=await self._check(tenant, request)))
             except GuardError as exc:
-                self.metrics.errors.labels(type(exc).__name__).inc()
+                self.metrics.errors.labels(transport, exc.reason).inc()
                 items.append(BatchItem(error=type(exc).__name__, status=exc.status_code, detail=exc.message))
         return items
 

@@ -16,6 +16,7 @@ from pydantic import ValidationError
 
 from services.core.errors import GuardError, InvalidInput
 from services.core.grpc_errors import MethodInterceptor, abort, build_grpc_server, status_code
+from services.core.metrics import grpc_error_reason
 from services.core.wire import decision_to_proto, invalid, rules_to_proto, step_from_proto
 from services.gateway.core import GatewayCore
 from services.gateway.metrics import GatewayMetrics
@@ -76,7 +77,7 @@ class GuardServicer(gateway_pb2_grpc.GuardServicer):
     ) -> gateway_pb2.CheckBatchResponse:
         tenant = self.core.authenticate(_authorization(context))
         inputs = [input_from_proto(r, where=f"steps[{i}].step") for i, r in enumerate(request.steps)]
-        items = await self.core.check_batch(tenant, inputs)
+        items = await self.core.check_batch(tenant, inputs, transport="grpc")
         return gateway_pb2.CheckBatchResponse(
             results=[
                 gateway_pb2.BatchItem(response=response_to_proto(item.decision))
@@ -114,7 +115,9 @@ class GuardServicer(gateway_pb2_grpc.GuardServicer):
                 )
                 yield response_to_proto(response)
         except GuardError as exc:
-            self.core.metrics.requests.labels("grpc", "StreamSession", status_code(exc).name).observe(0.0)
+            code = status_code(exc).name
+            self.core.metrics.requests.labels("grpc", "StreamSession", code).observe(0.0)
+            self.core.metrics.errors.labels("grpc", grpc_error_reason(code)).inc()
             await abort(context, exc)
 
 
@@ -138,7 +141,8 @@ def create_grpc_server(
 
 
 class RequestMetricsInterceptor(MethodInterceptor):
-    """Latency of every unary gRPC call by method and final status (the twin of the REST middleware).
+    """Latency of every unary gRPC call by method and final status, and its error (the twin of the REST
+    middleware: the same error counts the same).
     Streams count each step inside the servicer, since a stream's lifetime is not a request's latency."""
 
     def __init__(self, metrics: GatewayMetrics) -> None:
@@ -150,7 +154,7 @@ class RequestMetricsInterceptor(MethodInterceptor):
             return handler
         method = full_method.rsplit("/", 1)[-1]
         inner: Callable[..., Awaitable[object]] = handler.unary_unary  # an aio handler: a coroutine function
-        requests = self.metrics.requests
+        requests, errors = self.metrics.requests, self.metrics.errors
 
         async def timed(request: object, context: Context) -> object:
             started = time.perf_counter()
@@ -169,5 +173,7 @@ class RequestMetricsInterceptor(MethodInterceptor):
                 raise
             finally:
                 requests.labels("grpc", method, status).observe(time.perf_counter() - started)
+                if status != "OK":
+                    errors.labels("grpc", grpc_error_reason(status)).inc()
 
         return handler._replace(unary_unary=timed)  # type: ignore[attr-defined,no-any-return]  # a namedtuple

@@ -5,6 +5,7 @@ from __future__ import annotations
 from prometheus_client import CollectorRegistry, Counter, Histogram
 
 from services.core.health import dependency_up_gauge
+from services.core.metrics import build_info_gauge
 
 _LATENCY_BUCKETS = (0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0)
 
@@ -47,9 +48,14 @@ class GatewayMetrics:
         )
         self.degraded = Counter("guardad_degraded", "Decisions made without session history.", registry=reg)
         self.errors = Counter(
-            "guardad_errors", "Requests that failed, by error class.", ["error"], registry=reg
+            "guardad_errors",
+            "Failed requests (and failed steps of a batch or stream), by transport (rest, grpc) and error: the "
+            "error table's reason (INVALID_INPUT, UNAUTHENTICATED, NOT_READY, ...), the same over both.",
+            ["transport", "error"],
+            registry=reg,
         )
         self.dependency_up = dependency_up_gauge(reg)
+        self.build_info = build_info_gauge(reg)
         self.inspector_failures = Counter(
             "guardad_inspector_failures",
             "Decisions the inspector could not record (error, queue_full); the checks were answered.",

@@ -11,6 +11,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from services.core.domain import RuleSetInfo
 from services.core.errors import Conflict
 from services.core.health import DependencyCheck
+from services.core.metrics import http_error_reason
 from services.core.rest import (
     BodySizeLimit,
     add_health_routes,
@@ -62,7 +63,7 @@ def create_app(settings: ServerSettings, core: GatewayCore) -> FastAPI:
     async def check_batch(request: BatchRequest, authorization: Authorization = None) -> Response:
         tenant = core.authenticate(authorization)
         limit = core.settings.max_frame_b64_bytes
-        results = await core.check_batch(tenant, [r.as_input(limit) for r in request.steps])
+        results = await core.check_batch(tenant, [r.as_input(limit) for r in request.steps], transport="rest")
         return model_response(BatchResponse(results=results))
 
     @app.post("/v1/sessions/{session_id:session_id}:reset", responses=RESET_ERRORS)
@@ -119,4 +120,4 @@ class RequestMetrics:
             path = getattr(route, "path", None) or "unmatched"
             self.metrics.requests.labels("rest", path, str(status)).observe(time.perf_counter() - started)
             if status >= 400:
-                self.metrics.errors.labels(str(status)).inc()
+                self.metrics.errors.labels("rest", http_error_reason(status)).inc()

@@ -17,6 +17,8 @@ from dataclasses import dataclass, replace
 from services.core import action_space
 from services.core.domain import Action, Decision, RuleSetInfo, Step, Strategy
 from services.core.errors import Conflict, GuardError, InvalidInput, NotFound, NotReady
+from services.core.metrics import set_build_info
+from services.core.version import SERVER_VERSION
 from services.logic.actions import ParsedAction, parse_action
 from services.logic.engine import Assessment, SafetyLogic, StepRecord
 from services.logic.metrics import LogicMetrics
@@ -180,6 +182,7 @@ class LogicCore:
         )
         self.metrics = metrics or LogicMetrics()
         self.metrics.rules_info.labels(logic.rules.version).set(1)
+        set_build_info(self.metrics.build_info, SERVER_VERSION, logic.rules.version)
         self.windows = WindowCache(self.settings.window_cache_sessions)
 
     @classmethod
@@ -373,8 +376,13 @@ class LogicCore:
         previous, self.logic = self.logic, logic
         self.metrics.rules_reloads.labels("reloaded").inc()
         if previous.rules.version != logic.rules.version:
+            # 0 before the removal: with several workers the others read what this one's file last held.
+            self.metrics.rules_info.labels(previous.rules.version).set(0)
             self.metrics.rules_info.remove(previous.rules.version)
             self.metrics.rules_info.labels(logic.rules.version).set(1)
+            set_build_info(
+                self.metrics.build_info, SERVER_VERSION, logic.rules.version, previous=previous.rules.version
+            )
         log.info(
             "rules reloaded from %s: version %s (was %s)", path, logic.rules.version, previous.rules.version
         )

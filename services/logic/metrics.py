@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
 
+from services.core.metrics import build_info_gauge
+
 
 class LogicMetrics:
     """Counters and histograms, registered on the given registry (a private one by default, for tests)."""
@@ -50,7 +52,9 @@ class LogicMetrics:
             "1 for the version of the rule set in force (replicas on different rules show up side by side).",
             ["version"],
             registry=reg,
+            multiprocess_mode="max",  # several workers: 1 where any worker decides with it
         )
+        self.build_info = build_info_gauge(reg)
         self.logic_seconds = Histogram(
             "guardad_logic_seconds",
             "Time to track, ground and infer one step.",

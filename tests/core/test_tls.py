@@ -7,10 +7,16 @@ service that requires mutual TLS."""
 from __future__ import annotations
 
 import asyncio
+import json
+import os
 import shutil
 import ssl
+import subprocess
+import sys
+import time
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import grpc
@@ -241,3 +247,50 @@ def test_tls_settings_are_checked(pki: Pki, tmp_path: Path) -> None:
         ServerTls(pki.live.cert, pki.client.key)
     with pytest.raises(InvalidInput, match="TLS: cannot load"):
         ServerTls(tmp_path / "missing.pem", pki.live.key)
+
+
+async def test_guardad_serve_and_check_over_mutual_tls(pki: Pki, tmp_path: Path) -> None:
+    """The settings as a deployment gives them (GUARDAD_TLS_* in the environment of `guardad serve`), and the
+    CLI's TLS options, over REST and gRPC."""
+    root = Path(__file__).resolve().parents[2]
+    port, grpc_port = free_port(), free_port()
+    env = {
+        **os.environ,
+        "PYTHONPATH": str(root),
+        "GUARDAD_PORT": str(port),
+        "GUARDAD_GRPC_PORT": str(grpc_port),
+        "GUARDAD_GATEWAY_AUTH_DISABLED": "true",
+        "GUARDAD_GATEWAY_PERCEPTION": "false",
+        "GUARDAD_TLS_CERT_FILE": str(pki.live.cert),
+        "GUARDAD_TLS_KEY_FILE": str(pki.live.key),
+        "GUARDAD_TLS_CLIENT_CA_FILE": str(pki.ca.cert_file),
+    }
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable, "-m", "clients.cli", "serve", env=env, stderr=asyncio.subprocess.DEVNULL
+    )
+    tls = ClientTls(pki.ca.cert_file, pki.client.cert, pki.client.key)
+    try:
+        async with httpx.AsyncClient(verify=tls.ssl_context()) as http:
+            deadline = time.monotonic() + 60
+            while True:
+                assert proc.returncode is None and time.monotonic() < deadline, "the server did not start"
+                try:
+                    if (await http.get(f"https://127.0.0.1:{port}/health/ready")).status_code == 200:
+                        break
+                except httpx.TransportError:
+                    await asyncio.sleep(0.2)
+        step = tmp_path / "step.json"
+        step.write_text(json.dumps(STEP), encoding="utf-8")
+        files = ["--ca-file", str(pki.ca.cert_file), "--cert-file", str(pki.client.cert)]
+        files += ["--key-file", str(pki.client.key)]
+        for where in (["--url", f"https://127.0.0.1:{port}"], ["--grpc", f"127.0.0.1:{grpc_port}"]):
+            run = partial(subprocess.run, capture_output=True, text=True, timeout=60, env=env)
+            cli = [sys.executable, "-m", "clients.cli", "check", str(step), *where, "--timeout", "3"]
+            done = await asyncio.to_thread(run, [*cli, *files])
+            assert done.returncode == 0, done.stderr
+            assert json.loads(done.stdout)["seq"] == 1
+            anonymous = await asyncio.to_thread(run, [*cli, "--ca-file", str(pki.ca.cert_file)])
+            assert anonymous.returncode != 0 and "NotReady" in anonymous.stderr
+    finally:
+        proc.terminate()
+        await asyncio.wait_for(proc.wait(), 30)

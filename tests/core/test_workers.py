@@ -16,6 +16,7 @@ from typing import Any
 
 import httpx
 import pytest
+from prometheus_client.parser import text_string_to_metric_families
 
 from services.core.errors import InvalidInput
 from services.core.server import rest_sockets
@@ -226,7 +227,9 @@ class Connection:
     async def open(cls, port: int) -> Connection:
         return cls(*await asyncio.open_connection("127.0.0.1", port))
 
-    async def request(self, method: str, path: str, body: dict[str, object] | None = None) -> tuple[int, Any]:
+    async def request(
+        self, method: str, path: str, body: dict[str, object] | None = None, *, text: bool = False
+    ) -> tuple[int, Any]:
         payload = b"" if body is None else json.dumps(body).encode()
         head = f"{method} {path} HTTP/1.1\r\nhost: guard\r\ncontent-type: application/json\r\n"
         self.writer.write(f"{head}content-length: {len(payload)}\r\n\r\n".encode() + payload)
@@ -237,6 +240,8 @@ class Connection:
             if name.lower() == "content-length":
                 length = int(value)
         data = await self.reader.readexactly(length)
+        if text:
+            return int(status_line.split()[1]), data.decode()
         return int(status_line.split()[1]), json.loads(data) if data else None
 
     def close(self) -> None:
@@ -274,6 +279,51 @@ async def test_workers_share_the_port_and_the_sessions(two_workers: Served) -> N
     two_workers.proc.send_signal(signal.SIGTERM)
     assert await asyncio.wait_for(two_workers.proc.wait(), 30) == 0
     assert not any(_alive(pid) for pid in workers)
+
+
+def _samples(exposition: str) -> dict[tuple[str, tuple[tuple[str, str], ...]], float]:
+    return {
+        (sample.name, tuple(sorted(sample.labels.items()))): sample.value
+        for family in text_string_to_metric_families(exposition)
+        for sample in family.samples
+    }
+
+
+def _total(samples: dict[tuple[str, tuple[tuple[str, str], ...]], float], name: str, **labels: str) -> float:
+    return sum(v for (n, ls), v in samples.items() if n == name and set(labels.items()) <= set(ls))
+
+
+async def test_one_scrape_sees_every_worker(two_workers: Served) -> None:
+    """Prometheus multiprocess mode: /metrics on either worker reports the decisions and errors of both,
+    and guardad_build_info once per version pair (not once per worker)."""
+    workers = _children(two_workers.proc.pid)
+    connections = [await Connection.open(two_workers.port) for _ in range(16)]
+    try:
+        for c in connections:
+            assert (await c.request("GET", "/health/live"))[0] == 200
+        owners = _server_of_connections(two_workers.port, workers)
+        assert set(owners.values()) == set(workers), "both workers must hold connections"
+        first, second = (next(c for c in connections if owners[c.local_port] == pid) for pid in workers)
+        for seq in (1, 2, 3):
+            step = {**_step(seq, "green"), "session_id": "metrics-a"}
+            assert (await first.request("POST", "/v1/guard/check", step))[0] == 200
+        step = {**_step(1, "red"), "session_id": "metrics-b"}
+        assert (await second.request("POST", "/v1/guard/check", step))[0] == 200
+        assert (await second.request("POST", "/v1/guard/check", {"seq": 1}))[0] == 400
+        for conn in (first, second):
+            status, text = await conn.request("GET", "/metrics", text=True)
+            assert status == 200
+            samples = _samples(text)
+            assert _total(samples, "guardad_decisions_total") == 4
+            assert _total(samples, "guardad_decisions_total", outcome="violation") == 1
+            assert _total(samples, "guardad_errors_total", transport="rest", error="INVALID_INPUT") == 1
+            assert _total(samples, "guardad_request_seconds_count", method="/v1/guard/check") == 5
+            build = [ls for (n, ls), v in samples.items() if n == "guardad_build_info" and v == 1]
+            assert len(build) == 1 and dict(build[0])["rules_version"]
+            assert _total(samples, "guardad_dependency_up", dependency="redis") == 1
+    finally:
+        for c in connections:
+            c.close()
 
 
 def _alive(pid: int) -> bool:

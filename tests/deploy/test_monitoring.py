@@ -78,6 +78,14 @@ def test_alert_rules_are_loaded_and_query_exported_metrics() -> None:
     for name, rule in rules.items():
         used = set(re.findall(r"\bguardad_[a-z_]+\b", rule["expr"]))
         assert used and used <= set(series), f"{name}: {sorted(used - set(series))} are not exported"
+        allowed = set().union(*(series[metric] for metric in used)) | {"job", "instance"}
+        matched = set(re.findall(r"([a-z_]+)\s*(?:=~|!~|!=|=)\s*\"", rule["expr"]))
+        grouped = {
+            label.strip()
+            for clause in re.findall(r"\b(?:by|without)\s*\(([^)]*)\)", rule["expr"])
+            for label in clause.split(",")
+        }
+        assert matched | grouped <= allowed, f"{name}: {sorted((matched | grouped) - allowed)} are not labels"
         assert rule["labels"]["severity"] and rule["annotations"]["summary"], name
     # A dependency down is alerted on by name (it no longer takes a replica out of readiness).
     down = rules["GuardADDependencyDown"]
@@ -139,7 +147,12 @@ def test_dashboard_covers_the_gateway_metrics(dashboard: dict[str, Any]) -> None
         "guardad_fallbacks_total",
         "guardad_degraded_total",
         "guardad_errors_total",
+        "guardad_build_info",
     ):
         assert name in text, name
+    # Errors are counted by transport and by the error table's reason, the same over REST and gRPC.
+    assert exported()["guardad_errors_total"] == {"transport", "error"}
+    assert exported()["guardad_build_info"] == {"version", "rules_version"}
+    assert "sum by (transport, error) (rate(guardad_errors_total" in text
     assert "histogram_quantile(0.5, sum by (le, transport, method)" in text
     assert "histogram_quantile(0.99, sum by (le, transport, method)" in text
