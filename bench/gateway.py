@@ -153,6 +153,9 @@ def serve_main(argv: list[str]) -> int:
     parser.add_argument("--perception", action="store_true")
     parser.add_argument("--history", default="auto", help="the inspector's history store (auto, off, ...)")
     parser.add_argument("--http", choices=["auto", "h11"], default="auto")
+    parser.add_argument("--tls-cert", type=Path, help="serve TLS with this certificate (and --tls-key)")
+    parser.add_argument("--tls-key", type=Path)
+    parser.add_argument("--tls-client-ca", type=Path, help="mutual TLS: client certificates this CA signed")
     args = parser.parse_args(argv)
     if args.http == "h11":
         sys.modules["httptools"] = None  # type: ignore[assignment]  # uvicorn's "auto" then picks h11
@@ -162,7 +165,15 @@ def serve_main(argv: list[str]) -> int:
     from services.gateway.app import serve
 
     configure_logging("WARNING")  # the audit records are INFO; a deployment keeps them (see the results)
-    server = ServerSettings(host="127.0.0.1", port=args.port, grpc_port=args.grpc_port, workers=args.workers)
+    server = ServerSettings(
+        host="127.0.0.1",
+        port=args.port,
+        grpc_port=args.grpc_port,
+        workers=args.workers,
+        tls_cert_file=args.tls_cert,
+        tls_key_file=args.tls_key,
+        tls_client_ca_file=args.tls_client_ca,
+    )
     if args.mode == "bare":
         return run_workers(server, serve_bare, log_level="WARNING")
     # The guard as `guardad serve` runs it, configured the way a deployment is: through the environment.
@@ -318,13 +329,27 @@ async def _drive(spec: dict[str, Any]) -> dict[str, Any]:
     deadline = time.perf_counter() + duration
     hard_stop = deadline + 10.0  # nothing in flight is waited for past this
     metadata = (("authorization", f"Bearer {API_KEY}"),)
+    # TLS (the TLS benchmark): the CA that signed the server's certificate, and a client certificate for mTLS.
+    ssl_context, credentials = None, None
+    if spec.get("tls_ca"):
+        import ssl
+
+        ssl_context = ssl.create_default_context(cafile=spec["tls_ca"])
+        if spec.get("tls_cert"):
+            ssl_context.load_cert_chain(spec["tls_cert"], spec["tls_key"])
+        credentials = grpc.ssl_channel_credentials(
+            Path(spec["tls_ca"]).read_bytes(),
+            Path(spec["tls_key"]).read_bytes() if spec.get("tls_key") else None,
+            Path(spec["tls_cert"]).read_bytes() if spec.get("tls_cert") else None,
+        )
     # Several connections, as many clients make (a local subchannel pool each, or gRPC would share one): one
     # HTTP/2 connection reaches one worker process only.
+    target, local_pool = f"127.0.0.1:{spec['grpc_port']}", [("grpc.use_local_subchannel_pool", 1)]
     channels = (
         [
-            grpc.aio.insecure_channel(
-                f"127.0.0.1:{spec['grpc_port']}", options=[("grpc.use_local_subchannel_pool", 1)]
-            )
+            grpc.aio.secure_channel(target, credentials, options=local_pool)
+            if credentials is not None
+            else grpc.aio.insecure_channel(target, options=local_pool)
             for _ in range(spec.get("channels", GRPC_CHANNELS))
         ]
         if transport != "rest"
@@ -344,7 +369,7 @@ async def _drive(spec: dict[str, Any]) -> dict[str, Any]:
     async def connection() -> _HttpConnection:
         if connections:
             return connections.popleft()
-        _, proto = await loop.create_connection(_HttpConnection, "127.0.0.1", port)
+        _, proto = await loop.create_connection(_HttpConnection, "127.0.0.1", port, ssl=ssl_context)
         return proto
 
     async def one(session: str, started: float) -> None:
@@ -492,13 +517,21 @@ def _pinned(cpus: set[int] | None) -> Callable[[], None] | None:
 
 
 class _Server:
-    def __init__(self, *args: str, cpus: set[int] | None, log: Path) -> None:
+    def __init__(
+        self,
+        *args: str,
+        cpus: set[int] | None,
+        log: Path,
+        ca: Path | None = None,
+        client: tuple[Path, Path] | None = None,
+    ) -> None:
         from tests.redis_server import free_port
 
         self.port, self.grpc_port = free_port(), free_port()
         argv = [sys.executable, "-m", "bench.gateway", "serve", "--port", str(self.port)]
         argv += ["--grpc-port", str(self.grpc_port), *args]
         self.log = log.open("ab")
+        self.ca, self.client = ca, client  # the server speaks TLS: readiness over HTTPS (mutual with client)
         env = {**os.environ, "PYTHONPATH": str(ROOT)}
         self.proc = subprocess.Popen(
             argv, cwd=ROOT, env=env, stdout=self.log, stderr=self.log, preexec_fn=_pinned(cpus)
@@ -506,14 +539,20 @@ class _Server:
         self._wait()
 
     def _wait(self, timeout_s: float = 60.0) -> None:
+        import ssl
         import urllib.request
 
+        scheme = "https" if self.ca is not None else "http"
+        context = ssl.create_default_context(cafile=self.ca) if self.ca is not None else None
+        if context is not None and self.client is not None:
+            context.load_cert_chain(*self.client)
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
                 raise RuntimeError(f"bench server exited with {self.proc.returncode} (see {self.log.name})")
             try:
-                with urllib.request.urlopen(f"http://127.0.0.1:{self.port}/health/ready", timeout=1.0) as r:
+                ready = f"{scheme}://127.0.0.1:{self.port}/health/ready"
+                with urllib.request.urlopen(ready, timeout=1.0, context=context) as r:
                     if r.status == 200:
                         return
             except OSError:
