@@ -144,9 +144,13 @@ def _median(runs: list[dict[str, Any]], key: str) -> float:
 
 
 def _summary(runs: dict[str, dict[str, list[dict[str, Any]]]]) -> dict[str, Any]:
+    def cpu_ms(sat: list[dict[str, Any]]) -> float:
+        return statistics.median(r["server_cpu"] * 1000.0 / max(r["achieved_rps"], 1e-9) for r in sat)
+
     out: dict[str, Any] = {}
     for t in TRANSPORTS:
         base_rps = _median(runs["plaintext"][f"{t}_saturation"], "achieved_rps")
+        base_cpu = cpu_ms(runs["plaintext"][f"{t}_saturation"])
         for config in CONFIGS:
             sat, opened = runs[config][f"{t}_saturation"], runs[config][f"{t}_open"]
             rps = _median(sat, "achieved_rps")
@@ -157,14 +161,18 @@ def _summary(runs: dict[str, dict[str, list[dict[str, Any]]]]) -> dict[str, Any]
                 "saturation_p99_ms": _median(sat, "p99_ms"),
                 "open_median_ms": _median(opened, "median_ms"),
                 "open_p99_ms": _median(opened, "p99_ms"),
-                "server_cpu_ms_per_decision": round(
-                    statistics.median(r["server_cpu"] * 1000.0 / max(r["achieved_rps"], 1e-9) for r in sat), 3
-                ),
+                "server_cpu_ms_per_decision": round(cpu_ms(sat), 3),
+                # What a CPU-bound server's throughput follows, and steadier than decisions/s on a shared
+                # machine (other work takes the server's core away; its CPU per decision changes less).
+                "cpu_ratio_to_plaintext": round(cpu_ms(sat) / base_cpu, 3),
                 "errors": sum(r["errors"] for r in sat + opened),
             }
     worst = min(out[f"{t}/tls"]["ratio_to_plaintext"] for t in TRANSPORTS)
     out["tls_cost"] = round(1.0 - worst, 3)
     out["tls_target_met"] = 1.0 - worst <= TARGET
+    cpu_worst = max(out[f"{t}/tls"]["cpu_ratio_to_plaintext"] for t in TRANSPORTS)
+    out["tls_cpu_cost"] = round(1.0 - 1.0 / cpu_worst, 3)  # the throughput lost at the same CPU
+    out["tls_cpu_target_met"] = out["tls_cpu_cost"] <= TARGET
     return out
 
 
@@ -185,8 +193,8 @@ def _markdown(r: dict[str, Any]) -> str:
         "send. Connections are kept alive (the handshake once per connection); ECDSA P-256 certificates.",
         "",
         "| transport | ports | decisions/s at saturation | ratio to plaintext | per round | sat. p99 ms | "
-        f"{r['open_rate']} rps: median / p99 ms | server CPU ms per decision | errors |",
-        "|---|---|---|---|---|---|---|---|---|",
+        f"{r['open_rate']} rps: median / p99 ms | server CPU ms per decision | CPU ratio | errors |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for t in TRANSPORTS:
         for config in CONFIGS:
@@ -195,13 +203,15 @@ def _markdown(r: dict[str, Any]) -> str:
                 f"| {'REST' if t == 'rest' else 'gRPC unary'} | {config} | {e['decisions_per_s']} | "
                 f"{e['ratio_to_plaintext']} | {', '.join(str(x) for x in e['per_round_decisions_per_s'])} | "
                 f"{e['saturation_p99_ms']} | {e['open_median_ms']} / {e['open_p99_ms']} | "
-                f"{e['server_cpu_ms_per_decision']} | {e['errors']} |"
+                f"{e['server_cpu_ms_per_decision']} | {e['cpu_ratio_to_plaintext']} | {e['errors']} |"
             )
     verdict = "met" if s["tls_target_met"] else "**missed**"
     lines += [
         "",
         f"Target (issue #16): TLS costs ≤ {TARGET:.0%} of the decisions/s: worst transport "
-        f"{s['tls_cost']:.1%} — {verdict}.",
+        f"{s['tls_cost']:.1%} — {verdict}. By server CPU per decision (what the throughput of a CPU-bound "
+        f"server follows; steadier on a shared machine): worst {s['tls_cpu_cost']:.1%} — "
+        f"{'met' if s['tls_cpu_target_met'] else '**missed**'}.",
         "",
     ]
     return "\n".join(lines)
