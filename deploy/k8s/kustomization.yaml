@@ -14,6 +14,7 @@ resources:
   - logic.yaml
   - revision.yaml
   - gateway.yaml
+  - networkpolicy.yaml
 # The rule file the logic service loads (GUARDAD_LOGIC_RULES_PATH). rules/default.mln is a copy of the shipped
 # services/logic/rulesets/default.mln (kustomize loads only files under this directory; a test keeps the two
 # equal). Edit it, or point an overlay at your own file; the name's hash suffix rolls the logic pods on change.

@@ -134,12 +134,18 @@ def build_grpc_server(
     max_message_bytes: int = 64 * 1024 * 1024,
     interceptors: Sequence[grpc.aio.ServerInterceptor] = (),
     credentials: grpc.ServerCredentials | None = None,
+    service_token: str | None = None,
 ) -> tuple[grpc.aio.Server, int]:
     """A grpc.aio server (not started) with the error interceptor, health and reflection, bound to
-    ``address`` (over TLS with ``credentials``, else plaintext); returns it with the bound port (useful with port 0). ``register`` adds the servicers,
+    ``address`` (over TLS with ``credentials``, else plaintext; with ``service_token``, answering only callers
+    that send it: :mod:`services.core.service_auth`); returns it with the bound port (useful with port 0). ``register`` adds the servicers,
     ``services`` are their full names (for health and reflection)."""
     # gRPC's 4 MiB default would refuse frames and batches the services' own limits accept; those limits
     # (bytes, pixels, batch size) answer first, with their reasons.
+    if service_token is not None:
+        from services.core.service_auth import ServiceTokenInterceptor  # it builds on this module
+
+        interceptors = [ServiceTokenInterceptor(service_token), *interceptors]
     server = grpc.aio.server(
         interceptors=[*interceptors, ErrorInterceptor()],  # outer ones see the mapped status
         options=[

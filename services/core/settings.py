@@ -38,6 +38,12 @@ class ServerSettings(BaseSettings):
     max_body_bytes: int = Field(default=8 * 1024 * 1024, ge=1024)
     """Largest request body accepted, in bytes (larger ones get 413 before they are parsed)."""
 
+    service_token_file: Path | None = None
+    """File holding the service token (a Secret): set on an internal service (logic, perception, revision
+    served alone), it answers only callers that send it, the gateway (GUARDAD_GATEWAY_SERVICE_TOKEN_FILE); other
+    calls get 401 / UNAUTHENTICATED before the tenant they name is read. Health and /metrics stay open. The
+    gateway's own API ignores it (its callers use API keys)."""
+
     tls_cert_file: Path | None = None
     """PEM certificate (chain) of this server; with ``tls_key_file`` both ports serve TLS only (HTTPS and
     gRPC over TLS). Unset: plaintext. Reloaded without a restart when the file changes."""

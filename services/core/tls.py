@@ -195,9 +195,14 @@ class ClientTls:
 
 
 def aio_channel(
-    target: str, tls: ClientTls | None = None, options: Sequence[tuple[str, Any]] = ()
+    target: str,
+    tls: ClientTls | None = None,
+    options: Sequence[tuple[str, Any]] = (),
+    interceptors: Sequence[grpc.aio.ClientInterceptor] = (),
 ) -> grpc.aio.Channel:
     """A grpc.aio channel to ``target``: over TLS with ``tls``, else plaintext."""
     if tls is None:
-        return grpc.aio.insecure_channel(target, options=list(options))
-    return grpc.aio.secure_channel(target, tls.grpc_credentials(), options=list(options))
+        return grpc.aio.insecure_channel(target, options=list(options), interceptors=list(interceptors))
+    return grpc.aio.secure_channel(
+        target, tls.grpc_credentials(), options=list(options), interceptors=list(interceptors)
+    )

@@ -10,6 +10,7 @@ from prometheus_client import CollectorRegistry
 from services.core.errors import NotReady
 from services.core.metrics import set_build_info
 from services.core.server import serve_rest_and_grpc
+from services.core.service_auth import read_token
 from services.core.settings import ServerSettings
 from services.core.version import SERVER_VERSION
 from services.gateway.core import GatewayCore
@@ -47,19 +48,22 @@ async def build_gateway(
     registry = CollectorRegistry()
     timeout = gateway.remote_timeout_s
     tls = gateway.client_tls()
+    token = read_token(gateway.service_token_file) if gateway.service_token_file is not None else None
     logic_port: LogicPort = (
-        GrpcLogicClient(gateway.logic_target, timeout_s=timeout, tls=tls)
+        GrpcLogicClient(gateway.logic_target, timeout_s=timeout, tls=tls, service_token=token)
         if gateway.logic_target
         else LogicCore.from_settings(logic, metrics=LogicMetrics(registry))
     )
     revision_port: RevisionPort = (
-        GrpcRevisionClient(gateway.revision_target, settings=revision, tls=tls)
+        GrpcRevisionClient(gateway.revision_target, settings=revision, tls=tls, service_token=token)
         if gateway.revision_target
         else RevisionCore.from_settings(revision)
     )
     perception_port: PerceptionPort | None = None
     if gateway.perception_target:
-        perception_port = GrpcPerceptionClient(gateway.perception_target, timeout_s=timeout, tls=tls)
+        perception_port = GrpcPerceptionClient(
+            gateway.perception_target, timeout_s=timeout, tls=tls, service_token=token
+        )
     elif gateway.perception:
         perception_core = PerceptionCore(perception or PerceptionSettings())
         try:

@@ -38,6 +38,10 @@ class GatewaySettings(BaseSettings):
     tls_key_file: Path | None = None
     """PEM private key of ``tls_cert_file``."""
 
+    service_token_file: Path | None = None
+    """File holding the service token the remote logic, perception and revision services require (their
+    GUARDAD_SERVICE_TOKEN_FILE), sent with every call to them."""
+
     remote_timeout_s: float = Field(default=1.0, gt=0.0)
     """Bound on each call to a remote logic or perception service (revision is bounded by its deadline)."""
 

@@ -21,6 +21,7 @@ from services.core import errors
 from services.core.domain import RuleSetInfo, Step
 from services.core.error_details import error_from_rpc
 from services.core.errors import Conflict
+from services.core.service_auth import client_interceptors
 from services.core.tls import ClientTls, aio_channel
 from services.core.wire import rules_from_proto
 from services.logic.convert import decision_to_proto, step_to_proto, update_response_from_proto
@@ -63,9 +64,18 @@ async def call_with_retry(call: Callable[[float], Awaitable[T]], timeout_s: floa
 
 
 class GrpcLogicClient:
-    def __init__(self, target: str, *, timeout_s: float = 1.0, tls: ClientTls | None = None) -> None:
+    def __init__(
+        self,
+        target: str,
+        *,
+        timeout_s: float = 1.0,
+        tls: ClientTls | None = None,
+        service_token: str | None = None,
+    ) -> None:
         self.timeout_s = timeout_s
-        self._channel = aio_channel(target, tls, [("grpc.lb_policy_name", "round_robin")])
+        self._channel = aio_channel(
+            target, tls, [("grpc.lb_policy_name", "round_robin")], client_interceptors(service_token)
+        )
         self._stub = logic_pb2_grpc.LogicStub(self._channel)
 
     async def update(

@@ -77,12 +77,18 @@ class LogicServicer(logic_pb2_grpc.LogicServicer):
 
 
 def create_grpc_server(
-    core: LogicCore, address: str, credentials: grpc.ServerCredentials | None = None
+    core: LogicCore,
+    address: str,
+    credentials: grpc.ServerCredentials | None = None,
+    *,
+    service_token: str | None = None,
 ) -> tuple[grpc.aio.Server, int]:
     """The Logic gRPC server (with health and reflection) bound to ``address`` (over TLS with
-    ``credentials``), not started, and its port."""
+    ``credentials``; with ``service_token``, for the gateway only), not started, and its port."""
 
     def register(server: grpc.aio.Server) -> None:
         logic_pb2_grpc.add_LogicServicer_to_server(LogicServicer(core), server)
 
-    return build_grpc_server(address, register, [SERVICE_NAME], core.ready, credentials=credentials)
+    return build_grpc_server(
+        address, register, [SERVICE_NAME], core.ready, credentials=credentials, service_token=service_token
+    )

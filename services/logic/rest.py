@@ -11,6 +11,7 @@ from services.core.domain import Decision, RuleSetInfo, Step
 from services.core.errors import InvalidInput
 from services.core.health import DependencyCheck, dependency_up_gauge
 from services.core.rest import BodySizeLimit, add_health_routes, add_metrics_route, install_error_handlers
+from services.core.service_auth import require_service_token
 from services.core.settings import ServerSettings
 from services.logic.convert import MAX_ORDER
 from services.logic.core import LogicCore
@@ -96,4 +97,5 @@ def create_app(settings: ServerSettings, core: LogicCore) -> FastAPI:
         )
 
     app.add_middleware(BodySizeLimit, limit=settings.max_body_bytes)
+    require_service_token(app, settings)
     return app

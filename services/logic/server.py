@@ -5,6 +5,7 @@ from __future__ import annotations
 from functools import partial
 
 from services.core.server import serve_rest_and_grpc
+from services.core.service_auth import service_token
 from services.core.settings import ServerSettings
 from services.logic.core import LogicCore
 from services.logic.grpc_service import create_grpc_server
@@ -18,7 +19,7 @@ async def serve(server: ServerSettings) -> None:
         "logic",
         server,
         create_app(server, core),
-        partial(create_grpc_server, core),
+        partial(create_grpc_server, core, service_token=service_token(server)),
         core.close,
         reload=core.reload_rules,
     )

@@ -6,6 +6,7 @@ import grpc
 import grpc.aio
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
+from services.core.service_auth import client_interceptors
 from services.core.tls import ClientTls, aio_channel
 from services.logic.client import call_with_retry
 from services.perception.convert import result_from_proto
@@ -17,7 +18,14 @@ _MAX_MESSAGE = 64 * 1024 * 1024
 
 
 class GrpcPerceptionClient:
-    def __init__(self, target: str, *, timeout_s: float = 1.0, tls: ClientTls | None = None) -> None:
+    def __init__(
+        self,
+        target: str,
+        *,
+        timeout_s: float = 1.0,
+        tls: ClientTls | None = None,
+        service_token: str | None = None,
+    ) -> None:
         self.timeout_s = timeout_s
         self._channel = aio_channel(
             target,
@@ -27,6 +35,7 @@ class GrpcPerceptionClient:
                 ("grpc.max_receive_message_length", _MAX_MESSAGE),
                 ("grpc.lb_policy_name", "round_robin"),  # spread over every address a dns:/// target has
             ],
+            client_interceptors(service_token),
         )
         self._stub = perception_pb2_grpc.PerceptionStub(self._channel)
 

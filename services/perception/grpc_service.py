@@ -41,10 +41,14 @@ class PerceptionServicer(perception_pb2_grpc.PerceptionServicer):
 
 
 def create_grpc_server(
-    core: PerceptionCore, address: str, credentials: grpc.ServerCredentials | None = None
+    core: PerceptionCore,
+    address: str,
+    credentials: grpc.ServerCredentials | None = None,
+    *,
+    service_token: str | None = None,
 ) -> tuple[grpc.aio.Server, int]:
     """The Perception gRPC server (health, reflection) bound to ``address`` (over TLS with
-    ``credentials``), not started, and its port."""
+    ``credentials``; with ``service_token``, for the gateway only), not started, and its port."""
 
     def register(server: grpc.aio.Server) -> None:
         perception_pb2_grpc.add_PerceptionServicer_to_server(PerceptionServicer(core), server)
@@ -52,4 +56,6 @@ def create_grpc_server(
     async def ready() -> bool:
         return core.ready
 
-    return build_grpc_server(address, register, [SERVICE_NAME], ready, credentials=credentials)
+    return build_grpc_server(
+        address, register, [SERVICE_NAME], ready, credentials=credentials, service_token=service_token
+    )

@@ -28,6 +28,7 @@ from starlette.exceptions import HTTPException
 
 from services.core.errors import InvalidInput
 from services.core.rest import BodySizeLimit, add_health_routes, install_error_handlers
+from services.core.service_auth import require_service_token
 from services.core.settings import ServerSettings
 
 from .core import PerceptionCore, PerceptionResult
@@ -191,4 +192,5 @@ def create_app(settings: ServerSettings, core: PerceptionCore) -> FastAPI:
         return BatchResponse(results=await core.detect_batch(await _frames(request, batch=True)))
 
     app.add_middleware(BodySizeLimit, limit=settings.max_body_bytes)
+    require_service_token(app, settings)
     return app

@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 
 from services.core.server import describe, rest_server, rest_sockets
+from services.core.service_auth import service_token
 from services.core.settings import ServerSettings
 from services.core.tls import ServerTls
 
@@ -31,7 +32,10 @@ async def serve(host: str, port: int, grpc_port: int) -> None:
         bare_ipv6 = ":" in server.host and not server.host.startswith("[")
         grpc_host = f"[{server.host}]" if bare_ipv6 else server.host
         grpc_server, bound = create_grpc_server(
-            core, f"{grpc_host}:{server.grpc_port}", tls.grpc_credentials() if tls is not None else None
+            core,
+            f"{grpc_host}:{server.grpc_port}",
+            tls.grpc_credentials() if tls is not None else None,
+            service_token=service_token(server),
         )
         await grpc_server.start()
         print(

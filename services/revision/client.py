@@ -19,6 +19,7 @@ from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 from services.core.error_details import error_from_rpc
 from services.core.errors import InvalidInput, TooLarge
+from services.core.service_auth import client_interceptors
 from services.core.tls import ClientTls, aio_channel
 from services.proto_gen.guardad.v1 import revision_pb2_grpc
 from services.revision.convert import revise_request_to_proto, revise_result_from_proto
@@ -37,11 +38,14 @@ class GrpcRevisionClient:
         settings: RevisionSettings | None = None,
         slack_ms: float = 50.0,
         tls: ClientTls | None = None,
+        service_token: str | None = None,
     ) -> None:
         self.settings = settings or RevisionSettings()
         self.slack_ms = slack_ms
         # round_robin: a dns:/// target with several addresses (a headless Service) spreads the calls.
-        self._channel = aio_channel(address, tls, [("grpc.lb_policy_name", "round_robin")])
+        self._channel = aio_channel(
+            address, tls, [("grpc.lb_policy_name", "round_robin")], client_interceptors(service_token)
+        )
         self._stub = revision_pb2_grpc.RevisionStub(self._channel)
         self._local = RevisionCore(self.settings)  # no model: the fallback only
 

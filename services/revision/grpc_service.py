@@ -33,12 +33,18 @@ class RevisionServicer(revision_pb2_grpc.RevisionServicer):
 
 
 def create_grpc_server(
-    core: RevisionCore, address: str, credentials: grpc.ServerCredentials | None = None
+    core: RevisionCore,
+    address: str,
+    credentials: grpc.ServerCredentials | None = None,
+    *,
+    service_token: str | None = None,
 ) -> tuple[grpc.aio.Server, int]:
     """The Revision gRPC server (with health and reflection) bound to ``address`` (over TLS with
-    ``credentials``), not started, and its port."""
+    ``credentials``; with ``service_token``, for the gateway only), not started, and its port."""
 
     def register(server: grpc.aio.Server) -> None:
         revision_pb2_grpc.add_RevisionServicer_to_server(RevisionServicer(core), server)
 
-    return build_grpc_server(address, register, [SERVICE_NAME], core.ready, credentials=credentials)
+    return build_grpc_server(
+        address, register, [SERVICE_NAME], core.ready, credentials=credentials, service_token=service_token
+    )

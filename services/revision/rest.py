@@ -17,6 +17,7 @@ from services.core.domain import (
     ViolatedConstraint,
 )
 from services.core.rest import BodySizeLimit, add_health_routes, install_error_handlers
+from services.core.service_auth import require_service_token
 from services.core.settings import ServerSettings
 from services.revision.core import RevisionCore, RevisionRequest, RevisionResult
 from services.revision.fallback import decided
@@ -115,4 +116,5 @@ def create_app(settings: ServerSettings, core: RevisionCore) -> FastAPI:
         return ReviseOut.of(await core.revise(body.to_request()))
 
     app.add_middleware(BodySizeLimit, limit=settings.max_body_bytes)
+    require_service_token(app, settings)
     return app

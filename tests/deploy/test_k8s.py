@@ -36,6 +36,7 @@ API_VERSIONS = {
     "StatefulSet": "apps/v1",
     "HorizontalPodAutoscaler": "autoscaling/v2",
     "PodDisruptionBudget": "policy/v1",
+    "NetworkPolicy": "networking.k8s.io/v1",
 }
 SECRET_EXAMPLE = K8S / "secret-api-keys.example.yaml"
 SHIPPED_RULES = ROOT / "services" / "logic" / "rulesets" / "default.mln"
@@ -105,6 +106,55 @@ def test_the_expected_objects(docs: list[dict[str, Any]]) -> None:
     assert set(by_kind(docs, "Service")) == {*GUARDAD_SERVICES, "redis"}
     assert set(by_kind(docs, "HorizontalPodAutoscaler")) == {"gateway", "perception"}
     assert set(by_kind(docs, "PodDisruptionBudget")) == {"gateway", "logic"}
+
+
+def _selected(selector: dict[str, Any], docs: list[dict[str, Any]]) -> set[str]:
+    """The workloads whose pods a label selector (matchLabels and In expressions) selects."""
+    out = set()
+    for name, workload in workloads(docs).items():
+        labels = workload["spec"]["template"]["metadata"]["labels"]
+        ok = all(labels.get(k) == v for k, v in selector.get("matchLabels", {}).items())
+        for expr in selector.get("matchExpressions", []):
+            assert expr["operator"] == "In", expr
+            ok = ok and labels.get(expr["key"]) in expr["values"]
+        if ok and selector:
+            out.add(name)
+    return out
+
+
+def _container_ports(workload: dict[str, Any]) -> set[str]:
+    return {p["name"] for c in workload["spec"]["template"]["spec"]["containers"] for p in c.get("ports", [])}
+
+
+def test_network_policies_let_only_gateways_reach_the_services_and_only_logic_and_gateways_redis(
+    docs: list[dict[str, Any]],
+) -> None:
+    """Who may connect to each workload, from the policies that select it (a workload no policy selects is
+    open: only the gateway may be), on ports its containers name."""
+    policies = by_kind(docs, "NetworkPolicy")
+    reachers: dict[str, dict[str, set[str]]] = {}  # workload -> port -> workloads allowed in
+    for name, policy in policies.items():
+        spec = policy["spec"]
+        assert spec["policyTypes"] == ["Ingress"], name
+        for target in _selected(spec["podSelector"], docs):
+            allowed = reachers.setdefault(target, {})
+            for rule in spec["ingress"]:
+                ports = {p["port"] for p in rule["ports"]}
+                assert ports <= _container_ports(workloads(docs)[target]), f"{name}: {ports} on {target}"
+                sources: set[str] = set()
+                for peer in rule["from"]:
+                    found = _selected(peer["podSelector"], docs)
+                    if "namespaceSelector" in peer:  # another namespace's Prometheus, by its label
+                        assert peer["podSelector"] == {"matchLabels": {"app.kubernetes.io/name": "prometheus"}}
+                        found = {"prometheus"}
+                    assert found, f"{name}: {peer} selects nothing"
+                    sources |= found
+                for port in ports:
+                    allowed.setdefault(port, set()).update(sources)
+    assert set(workloads(docs)) - set(reachers) == {"gateway"}, "only the gateway is open to all"
+    for service in ("logic", "perception", "revision"):
+        assert reachers[service] == {"grpc": {"gateway"}, "http": {"gateway", "prometheus"}}, service
+    assert reachers["redis"] == {"redis": {"logic", "gateway"}}
 
 
 def test_rules_configmap_is_generated_from_the_shipped_rules(
