@@ -18,7 +18,6 @@ from services.gateway.auth import DEFAULT_TENANT
 from services.gateway.core import GatewayCore
 from services.gateway.schema import CheckRequest, CheckResponse
 from services.gateway.settings import GatewaySettings
-from services.logic.core import LogicCore
 from services.logic.engine import SafetyLogic
 from services.logic.settings import LogicSettings
 
@@ -70,14 +69,22 @@ async def replay_with(lines: TextIO, out: TextIO, decide: Decide) -> int:
     return 1 if failures else 0
 
 
-def _local_guard(rules: Path | None, order: int | None) -> GatewayCore:
-    """In process, with in-memory session state whatever the environment says, auth off."""
-    settings = LogicSettings()
+async def local_gateway(rules: Path | None, order: int | None, *, perception: bool) -> GatewayCore:
+    """The guard ``guardad serve`` runs, built by the same function from the same settings (the environment's
+    GUARDAD_* variables), except: session state in memory whatever GUARDAD_LOGIC_STORE says (one command, one
+    process), auth off, and in-process perception only where ``perception`` asks for it (a step with a frame:
+    its detector model is loaded then, and only then)."""
+    from services.gateway.app import build_gateway
+    from services.revision.settings import RevisionSettings
+
     updates = {"rules_path": rules, "order": order, "store": "memory"}
-    settings = LogicSettings.model_validate(
-        {**settings.model_dump(), **{k: v for k, v in updates.items() if v is not None}}
+    logic = LogicSettings.model_validate(
+        {**LogicSettings().model_dump(), **{k: v for k, v in updates.items() if v is not None}}
     )
-    return GatewayCore(LogicCore.from_settings(settings), settings=GatewaySettings(auth_disabled=True))
+    gateway = GatewaySettings.model_validate(
+        {**GatewaySettings().model_dump(), "auth_disabled": True, "perception": perception}
+    )
+    return await build_gateway(gateway, logic, RevisionSettings())
 
 
 async def _remote(args: argparse.Namespace, work: Callable[[Decide], Awaitable[int]]) -> int:
@@ -106,7 +113,13 @@ async def _remote(args: argparse.Namespace, work: Callable[[Decide], Awaitable[i
         return await work(decide)
 
 
-def _serve(service: str, host: str | None, port: int | None, workers: int | None = None) -> int:
+def _serve(
+    service: str,
+    host: str | None,
+    port: int | None,
+    workers: int | None = None,
+    grpc_port: int | None = None,
+) -> int:
     """Run one server process until it is stopped (Ctrl-C / SIGTERM)."""
     from services.core.logs import configure_logging
     from services.core.settings import ServerSettings
@@ -114,7 +127,7 @@ def _serve(service: str, host: str | None, port: int | None, workers: int | None
     configure_logging()
     try:
         server = ServerSettings()
-        given = {"host": host, "port": port, "workers": workers}
+        given = {"host": host, "port": port, "grpc_port": grpc_port, "workers": workers}
         overrides = {k: v for k, v in given.items() if v is not None}
         server = ServerSettings.model_validate({**server.model_dump(), **overrides})
         from services.core.workers import Serve, check_workers, run_workers
@@ -196,9 +209,13 @@ def _check(args: argparse.Namespace) -> int:
 
     if args.url or args.grpc:
         return asyncio.run(_remote(args, work))
-    guard = _local_guard(None, None)
 
     async def local() -> int:
+        try:
+            guard = await local_gateway(None, None, perception=request.frame is not None)
+        except GuardError as exc:
+            print(f"guardad: {type(exc).__name__}: {exc.message}", file=sys.stderr)
+            return 1
         try:
             return await work(in_process(guard))
         finally:
@@ -211,7 +228,16 @@ def _replay(args: argparse.Namespace) -> int:
     def run(fh: TextIO) -> int:
         if args.url or args.grpc:
             return asyncio.run(_remote(args, lambda decide: replay_with(fh, sys.stdout, decide)))
-        return replay(fh, sys.stdout, _local_guard(args.rules, args.order))
+
+        async def local() -> int:
+            # Replayed logs are decided from their detections: steps with frames need a server (--url).
+            guard = await local_gateway(args.rules, args.order, perception=False)
+            try:
+                return await replay_with(fh, sys.stdout, in_process(guard))
+            finally:
+                await guard.close()
+
+        return asyncio.run(local())
 
     try:
         if args.file == "-":
@@ -280,13 +306,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         "service", nargs="?", default="gateway", choices=["gateway", "all", "logic", "perception", "revision"]
     )
     sv.add_argument("--host", help="interface to bind (default GUARDAD_HOST or 127.0.0.1)")
-    sv.add_argument("--port", type=int, help="port (default GUARDAD_PORT or 8080)")
+    sv.add_argument("--port", type=int, help="HTTP port (default GUARDAD_PORT or 8080)")
+    sv.add_argument("--grpc-port", type=int, help="gRPC port (default GUARDAD_GRPC_PORT or 50051)")
     sv.add_argument(
         "--workers", type=int, help="server processes sharing the ports (default GUARDAD_WORKERS or 1)"
     )
     args = parser.parse_args(args_list)
     if args.command == "serve":
-        return _serve(args.service, args.host, args.port, args.workers)
+        return _serve(args.service, args.host, args.port, args.workers, args.grpc_port)
     if args.command == "check":
         return _check(args)
     if args.command == "rules":

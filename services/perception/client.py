@@ -6,9 +6,9 @@ import grpc
 import grpc.aio
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
+from services.core.remote import call_with_retry
 from services.core.service_auth import client_interceptors
 from services.core.tls import ClientTls, aio_channel
-from services.logic.client import call_with_retry
 from services.perception.convert import result_from_proto
 from services.perception.core import PerceptionResult
 from services.proto_gen.guardad.v1 import perception_pb2, perception_pb2_grpc

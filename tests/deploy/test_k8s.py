@@ -145,7 +145,9 @@ def test_network_policies_let_only_gateways_reach_the_services_and_only_logic_an
                 for peer in rule["from"]:
                     found = _selected(peer["podSelector"], docs)
                     if "namespaceSelector" in peer:  # another namespace's Prometheus, by its label
-                        assert peer["podSelector"] == {"matchLabels": {"app.kubernetes.io/name": "prometheus"}}
+                        assert peer["podSelector"] == {
+                            "matchLabels": {"app.kubernetes.io/name": "prometheus"}
+                        }
                         found = {"prometheus"}
                     assert found, f"{name}: {peer} selects nothing"
                     sources |= found
