@@ -9,8 +9,11 @@ from typing import TYPE_CHECKING
 from prometheus_client import CollectorRegistry
 
 from services.core.errors import NotReady
+from services.core.metrics import set_build_info
 from services.core.server import serve_rest_and_grpc
+from services.core.service_auth import read_token
 from services.core.settings import ServerSettings
+from services.core.version import SERVER_VERSION
 from services.gateway.core import GatewayCore
 from services.gateway.grpc_service import create_grpc_server
 from services.gateway.inspector import Inspector
@@ -54,13 +57,15 @@ async def build_gateway(
     revision = revision or RevisionSettings()
     registry = CollectorRegistry()
     timeout = gateway.remote_timeout_s
+    tls = gateway.client_tls()
+    token = read_token(gateway.service_token_file) if gateway.service_token_file is not None else None
     logic_port: LogicPort = (
-        GrpcLogicClient(gateway.logic_target, timeout_s=timeout)
+        GrpcLogicClient(gateway.logic_target, timeout_s=timeout, tls=tls, service_token=token)
         if gateway.logic_target
         else LogicCore.from_settings(logic, metrics=LogicMetrics(registry))
     )
     revision_port: RevisionPort = (
-        GrpcRevisionClient(gateway.revision_target, settings=revision)
+        GrpcRevisionClient(gateway.revision_target, settings=revision, tls=tls, service_token=token)
         if gateway.revision_target
         else RevisionCore.from_settings(revision)
     )
@@ -69,7 +74,9 @@ async def build_gateway(
     if gateway.perception_target:
         from services.perception.client import GrpcPerceptionClient
 
-        perception_port = GrpcPerceptionClient(gateway.perception_target, timeout_s=timeout)
+        perception_port = GrpcPerceptionClient(
+            gateway.perception_target, timeout_s=timeout, tls=tls, service_token=token
+        )
     elif gateway.perception and (missing := _missing_perception_extra()):
         reason = (
             "in-process perception needs the 'perception' extra (pip install 'guardad[perception]'; "
@@ -91,6 +98,8 @@ async def build_gateway(
             ) from exc
         perception_port = LocalPerception(perception_core)
     metrics = GatewayMetrics(registry)
+    if gateway.logic_target:  # the rules live in the logic service: this process decides with none
+        set_build_info(metrics.build_info, SERVER_VERSION, "")
     return GatewayCore(
         logic_port,
         revision=revision_port,

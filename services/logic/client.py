@@ -14,6 +14,8 @@ from grpc_health.v1 import health_pb2, health_pb2_grpc
 from services.core.domain import RuleSetInfo, Step
 from services.core.errors import Conflict
 from services.core.remote import call_with_retry, remote_error
+from services.core.service_auth import client_interceptors
+from services.core.tls import ClientTls, aio_channel
 from services.core.wire import rules_from_proto
 from services.logic.convert import decision_to_proto, step_to_proto, update_response_from_proto
 from services.logic.core import Finalize, LogicResult
@@ -23,9 +25,18 @@ SERVICE_NAME = logic_pb2.DESCRIPTOR.services_by_name["Logic"].full_name
 
 
 class GrpcLogicClient:
-    def __init__(self, target: str, *, timeout_s: float = 1.0) -> None:
+    def __init__(
+        self,
+        target: str,
+        *,
+        timeout_s: float = 1.0,
+        tls: ClientTls | None = None,
+        service_token: str | None = None,
+    ) -> None:
         self.timeout_s = timeout_s
-        self._channel = grpc.aio.insecure_channel(target, options=[("grpc.lb_policy_name", "round_robin")])
+        self._channel = aio_channel(
+            target, tls, [("grpc.lb_policy_name", "round_robin")], client_interceptors(service_token)
+        )
         self._stub = logic_pb2_grpc.LogicStub(self._channel)
 
     async def update(

@@ -76,10 +76,19 @@ class LogicServicer(logic_pb2_grpc.LogicServicer):
         return rules_to_proto(await self.core.rules())
 
 
-def create_grpc_server(core: LogicCore, address: str) -> tuple[grpc.aio.Server, int]:
-    """The Logic gRPC server (with health and reflection) bound to ``address``, not started, and its port."""
+def create_grpc_server(
+    core: LogicCore,
+    address: str,
+    credentials: grpc.ServerCredentials | None = None,
+    *,
+    service_token: str | None = None,
+) -> tuple[grpc.aio.Server, int]:
+    """The Logic gRPC server (with health and reflection) bound to ``address`` (over TLS with
+    ``credentials``; with ``service_token``, for the gateway only), not started, and its port."""
 
     def register(server: grpc.aio.Server) -> None:
         logic_pb2_grpc.add_LogicServicer_to_server(LogicServicer(core), server)
 
-    return build_grpc_server(address, register, [SERVICE_NAME], core.ready)
+    return build_grpc_server(
+        address, register, [SERVICE_NAME], core.ready, credentials=credentials, service_token=service_token
+    )

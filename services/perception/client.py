@@ -7,6 +7,8 @@ import grpc.aio
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 from services.core.remote import call_with_retry
+from services.core.service_auth import client_interceptors
+from services.core.tls import ClientTls, aio_channel
 from services.perception.convert import result_from_proto
 from services.perception.core import PerceptionResult
 from services.proto_gen.guardad.v1 import perception_pb2, perception_pb2_grpc
@@ -16,15 +18,24 @@ _MAX_MESSAGE = 64 * 1024 * 1024
 
 
 class GrpcPerceptionClient:
-    def __init__(self, target: str, *, timeout_s: float = 1.0) -> None:
+    def __init__(
+        self,
+        target: str,
+        *,
+        timeout_s: float = 1.0,
+        tls: ClientTls | None = None,
+        service_token: str | None = None,
+    ) -> None:
         self.timeout_s = timeout_s
-        self._channel = grpc.aio.insecure_channel(
+        self._channel = aio_channel(
             target,
-            options=[
+            tls,
+            [
                 ("grpc.max_send_message_length", _MAX_MESSAGE),
                 ("grpc.max_receive_message_length", _MAX_MESSAGE),
                 ("grpc.lb_policy_name", "round_robin"),  # spread over every address a dns:/// target has
             ],
+            client_interceptors(service_token),
         )
         self._stub = perception_pb2_grpc.PerceptionStub(self._channel)
 

@@ -18,6 +18,7 @@ from services.core.domain import (
 )
 from services.core.fallback import decided
 from services.core.rest import BodySizeLimit, add_docs_routes, add_health_routes, install_error_handlers
+from services.core.service_auth import require_service_token
 from services.core.settings import ServerSettings
 from services.revision.core import RevisionCore, RevisionRequest, RevisionResult
 from services.revision.settings import RevisionStrategy
@@ -122,4 +123,5 @@ def create_app(settings: ServerSettings, core: RevisionCore) -> FastAPI:
         return ReviseOut.of(await core.revise(body.to_request()))
 
     app.add_middleware(BodySizeLimit, limit=settings.max_body_bytes)
+    require_service_token(app, settings)
     return app
