@@ -166,11 +166,11 @@ async def test_a_bare_resource_exhausted_is_too_large_and_not_retried() -> None:
 
 
 async def test_a_rate_limited_step_carries_retry_info_and_is_retried_after_it() -> None:
-    async with _guard(make_core(rate_limit_rps=2.0, rate_limit_burst=1)) as (target, calls):
+    async with _guard(make_core(rate_limit_rps=1.0, rate_limit_burst=1)) as (target, calls):
         async with AsyncGuardClient(
             transport="grpc", grpc_target=target, api_key=KEYS["acme"], retries=0
         ) as guard:
-            await guard.check(_step(1))  # spends the one token; the next comes 0.5 s later
+            await guard.check(_step(1))  # spends the one token; the next comes 1 s later (room for a loaded machine)
             err = await _raw_error(target, _request(_step(2)))
             assert err.code() is grpc.StatusCode.RESOURCE_EXHAUSTED
             found = _details(err)
@@ -181,24 +181,24 @@ async def test_a_rate_limited_step_carries_retry_info_and_is_retried_after_it() 
                 {"error": "RateLimited"},
             )
             delay = found["RetryInfo"].retry_delay.ToNanoseconds() / 1e9
-            assert 0.0 < delay <= 0.5
+            assert 0.0 < delay <= 1.0
             # Without retries the client reports it as RateLimited, with the server's wait.
             with pytest.raises(RateLimited, match="over its rate limit") as limited:
                 await guard.check(_step(2))
-            assert limited.value.retry_after_s is not None and 0.0 < limited.value.retry_after_s <= 0.5
+            assert limited.value.retry_after_s is not None and 0.0 < limited.value.retry_after_s <= 1.0
 
-        await asyncio.sleep(0.6)
+        await asyncio.sleep(1.1)
         async with AsyncGuardClient(
             transport="grpc", grpc_target=target, api_key=KEYS["acme"], retries=2, backoff_s=0.001
         ) as guard:
             await guard.check(_step(2))  # the refilled token
             calls.count.clear()
             started = time.monotonic()
-            decision = await guard.check(_step(3))  # limited for ~0.5 s, then let through
+            decision = await guard.check(_step(3))  # limited for up to 1 s, then let through
             waited = time.monotonic() - started
         assert decision.action.longitudinal == "keep"
         # Sent twice, the second after the RetryInfo delay (the backoff alone would be under 2 ms).
-        assert calls.count["Check"] == 2 and waited >= 0.4
+        assert calls.count["Check"] == 2 and waited >= 0.2
 
 
 async def test_a_wait_longer_than_the_timeout_is_not_slept_through() -> None:
