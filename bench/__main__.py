@@ -8,7 +8,7 @@ import os
 import sys
 from pathlib import Path
 
-PARTS = ["logic", "state", "perception", "revision", "gateway"]
+PARTS = ["logic", "state", "perception", "revision", "gateway", "tracing"]
 
 
 def main() -> int:

@@ -139,8 +139,11 @@ def build_grpc_server(
     ``services`` are their full names (for health and reflection)."""
     # gRPC's 4 MiB default would refuse frames and batches the services' own limits accept; those limits
     # (bytes, pixels, batch size) answer first, with their reasons.
+    from services.core.tracing import TraceInterceptor  # (it builds on MethodInterceptor, above)
+
     server = grpc.aio.server(
-        interceptors=[*interceptors, ErrorInterceptor()],  # outer ones see the mapped status
+        # outer ones see the mapped status; the trace's span is outermost, so it times the whole call
+        interceptors=[TraceInterceptor(), *interceptors, ErrorInterceptor()],
         options=[
             ("grpc.max_receive_message_length", max_message_bytes),
             ("grpc.max_send_message_length", max_message_bytes),

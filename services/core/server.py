@@ -13,6 +13,7 @@ import grpc.aio
 import uvicorn
 from fastapi import FastAPI
 
+from services.core import tracing
 from services.core.errors import GuardError
 from services.core.settings import ServerSettings
 
@@ -30,9 +31,11 @@ async def serve_rest_and_grpc(
     reload: Callable[[], Awaitable[object]] | None = None,
 ) -> None:
     """Serve ``app`` on ``server.port`` and the gRPC server on ``server.grpc_port``; ``close`` the core after.
-    With ``reload``, SIGHUP runs it (the rules' reload: its outcome is logged, the server keeps serving)."""
+    With ``reload``, SIGHUP runs it (the rules' reload: its outcome is logged, the server keeps serving).
+    Tracing is set up from ``GUARDAD_TRACING_*`` (see :mod:`services.core.tracing`)."""
     if reload is not None:
         on_sighup(reload)
+    tracing.configure(service=name)
     try:
         grpc_server, grpc_port = grpc_factory(f"{server.host}:{server.grpc_port}")
         await grpc_server.start()
@@ -44,6 +47,7 @@ async def serve_rest_and_grpc(
             await grpc_server.stop(1.0)
     finally:
         await close()
+        tracing.shutdown()
 
 
 def on_sighup(reload: Callable[[], Awaitable[object]]) -> None:

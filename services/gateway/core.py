@@ -14,6 +14,7 @@ import time
 import uuid
 from collections.abc import Sequence
 
+from services.core import tracing
 from services.core.domain import Decision, Environment, RuleSetInfo, Step
 from services.core.errors import GuardError, InvalidInput, TooLarge
 from services.gateway.auth import ApiKeyAuth
@@ -77,10 +78,15 @@ class GatewayCore:
 
     async def check(self, tenant: str, request: CheckInput) -> CheckResponse:
         self.limiter.take(tenant)
-        return await self._check(tenant, request)
+        response = await self._check(tenant, request)
+        # The request's span is the decision's (a batch gives each step a span of its own).
+        _annotate(response)
+        return response
 
     async def _check(self, tenant: str, request: CheckInput) -> CheckResponse:
-        trace_id = uuid.uuid4().hex
+        # The trace's id (the caller's traceparent, or the span this server started), so the decision, its
+        # audit record and its spans share one id; a fresh one of the same form outside any trace.
+        trace_id = tracing.trace_id() or uuid.uuid4().hex
         started = time.perf_counter()
         step = request.step
         latency: dict[str, float] = {}
@@ -90,7 +96,8 @@ class GatewayCore:
             step, seen = await self._perceive(step, request.frame, latency)
         options = request.options
         if options.resubmit:
-            result = await self.logic.resubmit(tenant, step)
+            with tracing.span("logic"):
+                result = await self.logic.resubmit(tenant, step)
             decision = result.decision
         else:
             logic_started = time.perf_counter()
@@ -101,7 +108,9 @@ class GatewayCore:
                     return verdict.decision
                 return await self._revise(verdict, options, latency, fallback)
 
-            result = await self.logic.update(tenant, step, order=options.n, finalize=finalize)
+            # The revision runs inside the logic's update (the final decision is stored with the step).
+            with tracing.span("logic"):
+                result = await self.logic.update(tenant, step, order=options.n, finalize=finalize)
             decision = result.decision
             if result.replayed:
                 return _respond(decision, trace_id)
@@ -134,7 +143,10 @@ class GatewayCore:
         items = []
         for request in requests:
             try:
-                items.append(BatchItem(decision=await self._check(tenant, request)))
+                with tracing.span("decision"):
+                    response = await self._check(tenant, request)
+                    _annotate(response)
+                items.append(BatchItem(decision=response))
             except GuardError as exc:
                 self.metrics.errors.labels(type(exc).__name__).inc()
                 items.append(BatchItem(error=type(exc).__name__, status=exc.status_code, detail=exc.message))
@@ -180,7 +192,8 @@ class GatewayCore:
         if self.perception is None:
             raise InvalidInput("this gateway runs no perception: send the step's entities instead of a frame")
         started = time.perf_counter()
-        seen = await self.perception.detect(image)
+        with tracing.span("perception"):
+            seen = await self.perception.detect(image)
         latency["perception"] = _ms(started)
         env = step.environment
         merged = Environment(
@@ -198,18 +211,19 @@ class GatewayCore:
         decision = verdict.decision
         base = verdict.base
         started = time.perf_counter()
-        result = await self.revision.revise(
-            RevisionRequest(
-                step=verdict.step,
-                base=base,
-                violated=decision.violated,
-                hard_allowed=verdict.hard_allowed,
-                soft_allowed=verdict.soft_allowed,
-                observations=verdict.observations(options.k or self.observations),
-                strategy=options.strategy,
-                deadline_ms=options.deadline_ms,
+        with tracing.span("revision", attributes={"guardad.strategy": options.strategy or "default"}):
+            result = await self.revision.revise(
+                RevisionRequest(
+                    step=verdict.step,
+                    base=base,
+                    violated=decision.violated,
+                    hard_allowed=verdict.hard_allowed,
+                    soft_allowed=verdict.soft_allowed,
+                    observations=verdict.observations(options.k or self.observations),
+                    strategy=options.strategy,
+                    deadline_ms=options.deadline_ms,
+                )
             )
-        )
         latency["revision"] = _ms(started)
         if result.fallback_reason is not None:
             self.metrics.fallbacks.labels(result.fallback_reason).inc()
@@ -260,6 +274,21 @@ class GatewayCore:
                     "server_version": decision.server_version,
                 }
             )
+        )
+
+
+def _annotate(response: CheckResponse) -> None:
+    """The decision's outline on the current span (with tracing on)."""
+    if tracing.enabled():
+        tracing.current().set_attributes(
+            {
+                "guardad.session_id": response.session_id,
+                "guardad.seq": response.seq,
+                "guardad.violation": response.violation,
+                "guardad.revised": response.revised,
+                "guardad.strategy": response.strategy,
+                "guardad.degraded": response.degraded,
+            }
         )
 
 

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 import grpc.aio
 from pydantic import ValidationError
 
+from services.core import tracing
 from services.core.errors import GuardError, InvalidInput
 from services.core.grpc_errors import MethodInterceptor, abort, build_grpc_server, status_code
 from services.core.wire import decision_to_proto, invalid, rules_to_proto, step_from_proto
@@ -23,6 +24,7 @@ from services.gateway.schema import CheckInput, CheckOptions, CheckResponse
 from services.proto_gen.guardad.v1 import gateway_pb2, gateway_pb2_grpc, types_pb2
 
 SERVICE_NAME = gateway_pb2.DESCRIPTOR.services_by_name["Guard"].full_name
+STREAM_SPAN = f"{SERVICE_NAME}/StreamSession"
 
 if TYPE_CHECKING:
     from services.core.grpc_errors import Context, Handler
@@ -106,9 +108,14 @@ class GuardServicer(gateway_pb2_grpc.GuardServicer):
         """Steps in, decisions out, one for one and in order; the first failed step ends the stream."""
         try:
             tenant = self.core.authenticate(_authorization(context))
+            metadata = context.invocation_metadata()
+            traceparent = tracing.metadata_value(metadata, tracing.TRACEPARENT)
+            tracestate = tracing.metadata_value(metadata, tracing.TRACESTATE)
             async for message in request_iterator:
                 started = time.perf_counter()
-                response = await self.core.check(tenant, input_from_proto(message))
+                # Each step in its own span of the stream's trace (a stream lasts as long as a drive).
+                with tracing.incoming(STREAM_SPAN, traceparent, tracestate, **{"rpc.method": STREAM_SPAN}):
+                    response = await self.core.check(tenant, input_from_proto(message))
                 self.core.metrics.requests.labels("grpc", "StreamSession", "OK").observe(
                     time.perf_counter() - started
                 )

@@ -21,6 +21,7 @@ from services.core.rest import (
     register_session_id_convertor,
 )
 from services.core.settings import ServerSettings
+from services.core.tracing import TraceContext
 from services.gateway.core import GatewayCore
 from services.gateway.inspector_rest import add_inspector_routes
 from services.gateway.metrics import GatewayMetrics
@@ -90,6 +91,7 @@ def create_app(settings: ServerSettings, core: GatewayCore) -> FastAPI:
     add_inspector_routes(app, core)
     app.add_middleware(BodySizeLimit, limit=settings.max_body_bytes)
     app.add_middleware(RequestMetrics, metrics=core.metrics)
+    app.add_middleware(TraceContext)  # outermost: the request's span covers the rest
     return app
 
 

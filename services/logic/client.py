@@ -17,7 +17,7 @@ import grpc
 import grpc.aio
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
-from services.core import errors
+from services.core import errors, tracing
 from services.core.domain import RuleSetInfo, Step
 from services.core.error_details import error_from_rpc
 from services.core.errors import Conflict
@@ -73,8 +73,9 @@ class GrpcLogicClient:
         request = logic_pb2.UpdateRequest(tenant=tenant, step=step_to_proto(step))
         if order is not None:
             request.order = order
+        metadata = tracing.grpc_metadata()
         response = await call_with_retry(
-            lambda t: self._stub.Update(request, timeout=t), self.timeout_s, "logic"
+            lambda t: self._stub.Update(request, timeout=t, metadata=metadata), self.timeout_s, "logic"
         )
         result = update_response_from_proto(response, step)
         if finalize is None or result.verdict is None or not result.decision.violation or result.degraded:
@@ -85,7 +86,7 @@ class GrpcLogicClient:
                 tenant=tenant, session_id=step.session_id, seq=step.seq, decision=decision_to_proto(final)
             )
             try:
-                await self._stub.Commit(commit, timeout=self.timeout_s)
+                await self._stub.Commit(commit, timeout=self.timeout_s, metadata=tracing.grpc_metadata())
             except grpc.aio.AioRpcError as exc:
                 raise remote_error(exc, "logic") from None
         return LogicResult(final, result.verdict, replayed=False, degraded=False)
@@ -93,7 +94,9 @@ class GrpcLogicClient:
     async def resubmit(self, tenant: str, step: Step) -> LogicResult:
         request = logic_pb2.UpdateRequest(tenant=tenant, step=step_to_proto(step))
         try:
-            response = await self._stub.Resubmit(request, timeout=self.timeout_s)
+            response = await self._stub.Resubmit(
+                request, timeout=self.timeout_s, metadata=tracing.grpc_metadata()
+            )
         except grpc.aio.AioRpcError as exc:
             raise remote_error(exc, "logic") from None
         return update_response_from_proto(response, step)

@@ -14,7 +14,7 @@ from collections import OrderedDict
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, replace
 
-from services.core import action_space
+from services.core import action_space, tracing
 from services.core.domain import Action, Decision, RuleSetInfo, Step, Strategy
 from services.core.errors import Conflict, GuardError, InvalidInput, NotFound, NotReady
 from services.logic.actions import ParsedAction, parse_action
@@ -214,7 +214,8 @@ class LogicCore:
                 self.metrics.window_cache.labels("hit").inc()
             else:
                 try:
-                    stored = tuple(await self.store.read(key))
+                    with tracing.span("store.read"):
+                        stored = tuple(await self.store.read(key))
                 except NotReady:
                     self.windows.drop(key)
                     return self._degraded(logic, step, order)
@@ -243,14 +244,15 @@ class LogicCore:
             record = replace(assessment.record, observation=step_json)
             candidate = StoredStep(step.seq, digest, record.to_bytes(), decision.model_dump_json().encode())
             try:
-                result = await self.store.append(
-                    key,
-                    candidate,
-                    expected_last_seq=last[0] if last else None,
-                    expected_last_digest=last[1] if last else None,
-                    max_len=self.settings.window_length,
-                    ttl_s=self.settings.session_ttl_s,
-                )
+                with tracing.span("store.append"):
+                    result = await self.store.append(
+                        key,
+                        candidate,
+                        expected_last_seq=last[0] if last else None,
+                        expected_last_digest=last[1] if last else None,
+                        max_len=self.settings.window_length,
+                        ttl_s=self.settings.session_ttl_s,
+                    )
             except NotReady:
                 self.windows.drop(key)
                 return self._degraded(logic, step, order)
@@ -286,7 +288,8 @@ class LogicCore:
         answer."""
         key = SessionKey(tenant, step.session_id)
         digest = step_digest(step)
-        stored = await self.store.read(key)
+        with tracing.span("store.read"):
+            stored = await self.store.read(key)
         entry = next((e for e in stored if e.seq == step.seq), None)
         if entry is None:
             raise NotFound(f"session {step.session_id!r}: no stored decision for seq {step.seq} to revise")
@@ -316,20 +319,26 @@ class LogicCore:
         }
         decision = previous.model_copy(update=update)
         replacement = StoredStep(step.seq, digest, entry.record, decision.model_dump_json().encode())
-        if not await self.store.replace(key, entry, replacement):
+        with tracing.span("store.replace"):
+            replaced = await self.store.replace(key, entry, replacement)
+        if not replaced:
             raise Conflict(f"session {step.session_id!r}: seq {step.seq} changed meanwhile; retry")
         return LogicResult(decision, None, replayed=False, degraded=False)
 
     async def commit(self, tenant: str, session_id: str, seq: int, decision: Decision) -> None:
         """Replace the stored decision of ``seq`` (the gateway's revised one, in remote mode)."""
         key = SessionKey(tenant, session_id)
-        entry = next((e for e in await self.store.read(key) if e.seq == seq), None)
+        with tracing.span("store.read"):
+            stored = await self.store.read(key)
+        entry = next((e for e in stored if e.seq == seq), None)
         if entry is None:
             raise NotFound(f"session {session_id!r}: no stored step with seq {seq}")
         if decision.seq != seq or decision.session_id != session_id:
             raise InvalidInput("the decision to commit belongs to another step")
         replacement = StoredStep(seq, entry.digest, entry.record, decision.model_dump_json().encode())
-        if not await self.store.replace(key, entry, replacement):
+        with tracing.span("store.replace"):
+            replaced = await self.store.replace(key, entry, replacement)
+        if not replaced:
             raise Conflict(f"session {session_id!r}: seq {seq} changed meanwhile; retry")
 
     async def reset(self, tenant: str, session_id: str) -> bool:

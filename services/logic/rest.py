@@ -12,6 +12,7 @@ from services.core.errors import InvalidInput
 from services.core.health import DependencyCheck, dependency_up_gauge
 from services.core.rest import BodySizeLimit, add_health_routes, add_metrics_route, install_error_handlers
 from services.core.settings import ServerSettings
+from services.core.tracing import TraceContext
 from services.logic.convert import MAX_ORDER
 from services.logic.core import LogicCore
 
@@ -96,4 +97,5 @@ def create_app(settings: ServerSettings, core: LogicCore) -> FastAPI:
         )
 
     app.add_middleware(BodySizeLimit, limit=settings.max_body_bytes)
+    app.add_middleware(TraceContext)  # outermost: the request's span covers the rest
     return app

@@ -6,6 +6,7 @@ import grpc
 import grpc.aio
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
+from services.core import tracing
 from services.logic.client import call_with_retry
 from services.perception.convert import result_from_proto
 from services.perception.core import PerceptionResult
@@ -30,8 +31,9 @@ class GrpcPerceptionClient:
 
     async def detect(self, image_bytes: bytes) -> PerceptionResult:
         request = perception_pb2.DetectRequest(image=image_bytes)
+        metadata = tracing.grpc_metadata()
         response = await call_with_retry(
-            lambda t: self._stub.Detect(request, timeout=t), self.timeout_s, "perception"
+            lambda t: self._stub.Detect(request, timeout=t, metadata=metadata), self.timeout_s, "perception"
         )
         return result_from_proto(response)
 

@@ -29,6 +29,7 @@ from starlette.exceptions import HTTPException
 from services.core.errors import InvalidInput
 from services.core.rest import BodySizeLimit, add_health_routes, install_error_handlers
 from services.core.settings import ServerSettings
+from services.core.tracing import TraceContext
 
 from .core import PerceptionCore, PerceptionResult
 
@@ -191,4 +192,5 @@ def create_app(settings: ServerSettings, core: PerceptionCore) -> FastAPI:
         return BatchResponse(results=await core.detect_batch(await _frames(request, batch=True)))
 
     app.add_middleware(BodySizeLimit, limit=settings.max_body_bytes)
+    app.add_middleware(TraceContext)  # outermost: the request's span covers the rest
     return app

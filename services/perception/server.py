@@ -6,6 +6,7 @@ import sys
 
 import uvicorn
 
+from services.core import tracing
 from services.core.server import rest_sockets
 from services.core.settings import ServerSettings
 
@@ -26,6 +27,7 @@ async def serve(host: str, port: int, grpc_port: int) -> None:
         {**ServerSettings().model_dump(), "host": host, "port": port, "grpc_port": grpc_port}
     )
     core = PerceptionCore(PerceptionSettings())
+    tracing.configure(service="perception")
     try:
         await core.start()
         bare_ipv6 = ":" in server.host and not server.host.startswith("[")
@@ -46,6 +48,7 @@ async def serve(host: str, port: int, grpc_port: int) -> None:
             await grpc_server.stop(1.0)
     finally:
         await core.close()
+        tracing.shutdown()
 
 
 async def serve_settings(server: ServerSettings) -> None:

@@ -17,6 +17,7 @@ import grpc
 import grpc.aio
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
+from services.core import tracing
 from services.core.error_details import error_from_rpc
 from services.core.errors import InvalidInput, TooLarge
 from services.proto_gen.guardad.v1 import revision_pb2_grpc
@@ -43,7 +44,9 @@ class GrpcRevisionClient:
         deadline_ms = request.deadline_ms if request.deadline_ms is not None else self.settings.deadline_ms
         message = revise_request_to_proto(dataclasses.replace(request, deadline_ms=deadline_ms))
         try:
-            response = await self._stub.Revise(message, timeout=(deadline_ms + self.slack_ms) / 1000.0)
+            response = await self._stub.Revise(
+                message, timeout=(deadline_ms + self.slack_ms) / 1000.0, metadata=tracing.grpc_metadata()
+            )
         except grpc.aio.AioRpcError as exc:
             error = error_from_rpc(exc)
             if isinstance(error, InvalidInput | TooLarge):

@@ -18,6 +18,9 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 import httpx
+from opentelemetry.trace import SpanKind
+
+from services.core import tracing
 
 ErrorKind = Literal["timeout", "transport", "http", "invalid_reply"]
 
@@ -110,13 +113,17 @@ class ChatEndpoint:
             "stream": False,
             **(extra or {}),
         }
-        try:
-            async with asyncio.timeout(timeout_s):
-                status, raw = await self._post(body)
-        except TimeoutError:
-            raise ModelError("timeout", f"no reply within {timeout_s * 1000:.0f} ms") from None
-        except httpx.HTTPError as exc:
-            raise ModelError("transport", f"{type(exc).__name__}: {exc}") from None
+        attributes = {"server.address": self.url, "gen_ai.request.model": self.model}
+        with tracing.span("model.call", kind=SpanKind.CLIENT, attributes=attributes) as span:
+            try:
+                async with asyncio.timeout(timeout_s):
+                    status, raw = await self._post(body)
+            except TimeoutError:
+                raise ModelError("timeout", f"no reply within {timeout_s * 1000:.0f} ms") from None
+            except httpx.HTTPError as exc:
+                raise ModelError("transport", f"{type(exc).__name__}: {exc}") from None
+            if span is not None:
+                span.set_attribute("http.response.status_code", status)
         if status in _REJECTED_STATUSES:
             raise RequestRejected("http", f"HTTP {status}: {_excerpt(raw)}", status=status)
         if not 200 <= status < 300:
@@ -124,7 +131,11 @@ class ChatEndpoint:
         return _reply(raw)
 
     async def _post(self, body: dict[str, Any]) -> tuple[int, bytes]:
-        async with self._client.stream("POST", self.url, content=json.dumps(body).encode()) as response:
+        # The current trace context goes with the request (W3C traceparent), so the model server's own spans,
+        # if it makes any, join the decision's trace.
+        headers = tracing.inject() or None
+        content = json.dumps(body).encode()
+        async with self._client.stream("POST", self.url, content=content, headers=headers) as response:
             chunks: list[bytes] = []
             size = 0
             async for chunk in response.aiter_bytes():

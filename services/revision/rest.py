@@ -18,6 +18,7 @@ from services.core.domain import (
 )
 from services.core.rest import BodySizeLimit, add_health_routes, install_error_handlers
 from services.core.settings import ServerSettings
+from services.core.tracing import TraceContext
 from services.revision.core import RevisionCore, RevisionRequest, RevisionResult
 from services.revision.fallback import decided
 from services.revision.settings import RevisionStrategy
@@ -115,4 +116,5 @@ def create_app(settings: ServerSettings, core: RevisionCore) -> FastAPI:
         return ReviseOut.of(await core.revise(body.to_request()))
 
     app.add_middleware(BodySizeLimit, limit=settings.max_body_bytes)
+    app.add_middleware(TraceContext)  # outermost: the request's span covers the rest
     return app

@@ -72,6 +72,7 @@ class FakeOpenAI:
         self._lock = threading.Lock()
         self._counts: dict[str, int] = defaultdict(int)
         self._requests: dict[str, list[dict[str, Any]]] = defaultdict(list)
+        self._headers: dict[str, list[dict[str, str]]] = defaultdict(list)
         app = Starlette(routes=[Route("/{sid}/{script}/v1/chat/completions", self._handle, methods=["POST"])])
         config = uvicorn.Config(
             app,
@@ -106,6 +107,11 @@ class FakeOpenAI:
         with self._lock:
             return list(self._requests[sid])
 
+    def headers(self, sid: str) -> list[dict[str, str]]:
+        """The headers of each request to ``sid``'s endpoint (lower-case names)."""
+        with self._lock:
+            return list(self._headers[sid])
+
     async def _handle(self, request: Request) -> Response:
         sid, script = request.path_params["sid"], request.path_params["script"]
         body = await request.json()
@@ -113,6 +119,7 @@ class FakeOpenAI:
             n = self._counts[sid]
             self._counts[sid] += 1
             self._requests[sid].append(body)
+            self._headers[sid].append(dict(request.headers))
         steps = script.split(",")
         return await self._behave(steps[min(n, len(steps) - 1)], body, request)
 
