@@ -142,8 +142,9 @@ def build_grpc_server(
     from services.core.tracing import TraceInterceptor  # (it builds on MethodInterceptor, above)
 
     server = grpc.aio.server(
-        # outer ones see the mapped status; the trace's span is outermost, so it times the whole call
-        interceptors=[TraceInterceptor(), *interceptors, ErrorInterceptor()],
+        # Outer ones see the mapped status. The trace's goes after the given ones: as a MethodInterceptor it
+        # serves a method's composed handler from its cache, so interceptors before it still see every call.
+        interceptors=[*interceptors, TraceInterceptor(), ErrorInterceptor()],
         options=[
             ("grpc.max_receive_message_length", max_message_bytes),
             ("grpc.max_send_message_length", max_message_bytes),

@@ -38,7 +38,7 @@ def test_base_and_build() -> None:
     assert "ARG PYTHON_IMAGE=python:3.11-slim" in DOCKERFILE
     assert all(rest.startswith("${PYTHON_IMAGE}") for k, rest in steps if k == "FROM")
     runs = " ".join(rest for k, rest in steps if k == "RUN")
-    assert 'pip install ".[perception]"' in runs
+    assert 'pip install ".[perception,tracing]"' in runs  # the OTLP exporter: tracing can export
     assert "npm" in runs and "python -m services.perception.models" in runs
 
 
