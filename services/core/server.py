@@ -13,6 +13,7 @@ import grpc.aio
 import uvicorn
 from fastapi import FastAPI
 
+from services.core import tracing
 from services.core.errors import GuardError
 from services.core.settings import ServerSettings
 from services.core.tls import ServerTls
@@ -33,9 +34,11 @@ async def serve_rest_and_grpc(
 ) -> None:
     """Serve ``app`` on ``server.port`` and the gRPC server on ``server.grpc_port`` (both over TLS when
     ``GUARDAD_TLS_CERT_FILE`` is set); ``close`` the core after. With ``reload``, SIGHUP runs it (the rules'
-    reload: its outcome is logged, the server keeps serving)."""
+    reload: its outcome is logged, the server keeps serving). Tracing is set up from ``GUARDAD_TRACING_*`` (see
+    :mod:`services.core.tracing`)."""
     if reload is not None:
         on_sighup(reload)
+    tracing.configure(service=name)
     try:
         tls = ServerTls.from_settings(server)
         grpc_server, grpc_port = grpc_factory(
@@ -52,6 +55,7 @@ async def serve_rest_and_grpc(
             await grpc_server.stop(1.0)
     finally:
         await close()
+        tracing.shutdown()
 
 
 def rest_server(app: FastAPI, server: ServerSettings, tls: ServerTls | None) -> uvicorn.Server:

@@ -19,6 +19,7 @@ from services.core.rest import (
 )
 from services.core.service_auth import require_service_token
 from services.core.settings import ServerSettings
+from services.core.tracing import TraceContext
 from services.logic.convert import MAX_ORDER
 from services.logic.core import LogicCore
 
@@ -111,4 +112,5 @@ def create_app(settings: ServerSettings, core: LogicCore) -> FastAPI:
 
     app.add_middleware(BodySizeLimit, limit=settings.max_body_bytes)
     require_service_token(app, settings)
+    app.add_middleware(TraceContext)  # outermost: the request's span covers the rest
     return app

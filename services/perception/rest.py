@@ -30,6 +30,7 @@ from services.core.errors import InvalidInput
 from services.core.rest import BodySizeLimit, add_docs_routes, add_health_routes, install_error_handlers
 from services.core.service_auth import require_service_token
 from services.core.settings import ServerSettings
+from services.core.tracing import TraceContext
 
 from .core import PerceptionCore, PerceptionResult
 
@@ -198,4 +199,5 @@ def create_app(settings: ServerSettings, core: PerceptionCore) -> FastAPI:
 
     app.add_middleware(BodySizeLimit, limit=settings.max_body_bytes)
     require_service_token(app, settings)
+    app.add_middleware(TraceContext)  # outermost: the request's span covers the rest
     return app

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 
+from services.core import tracing
 from services.core.server import describe, rest_server, rest_sockets
 from services.core.service_auth import service_token
 from services.core.settings import ServerSettings
@@ -27,6 +28,7 @@ async def serve(host: str, port: int, grpc_port: int) -> None:
     )
     tls = ServerTls.from_settings(server)
     core = PerceptionCore(PerceptionSettings())
+    tracing.configure(service="perception")
     try:
         await core.start()
         bare_ipv6 = ":" in server.host and not server.host.startswith("[")
@@ -50,6 +52,7 @@ async def serve(host: str, port: int, grpc_port: int) -> None:
             await grpc_server.stop(1.0)
     finally:
         await core.close()
+        tracing.shutdown()
 
 
 async def serve_settings(server: ServerSettings) -> None:

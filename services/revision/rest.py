@@ -20,6 +20,7 @@ from services.core.fallback import decided
 from services.core.rest import BodySizeLimit, add_docs_routes, add_health_routes, install_error_handlers
 from services.core.service_auth import require_service_token
 from services.core.settings import ServerSettings
+from services.core.tracing import TraceContext
 from services.revision.core import RevisionCore, RevisionRequest, RevisionResult
 from services.revision.settings import RevisionStrategy
 
@@ -124,4 +125,5 @@ def create_app(settings: ServerSettings, core: RevisionCore) -> FastAPI:
 
     app.add_middleware(BodySizeLimit, limit=settings.max_body_bytes)
     require_service_token(app, settings)
+    app.add_middleware(TraceContext)  # outermost: the request's span covers the rest
     return app
