@@ -170,7 +170,9 @@ async def test_a_rate_limited_step_carries_retry_info_and_is_retried_after_it() 
         async with AsyncGuardClient(
             transport="grpc", grpc_target=target, api_key=KEYS["acme"], retries=0
         ) as guard:
-            await guard.check(_step(1))  # spends the one token; the next comes 1 s later (room for a loaded machine)
+            await guard.check(
+                _step(1)
+            )  # spends the one token; the next comes 1 s later (room for a loaded machine)
             err = await _raw_error(target, _request(_step(2)))
             assert err.code() is grpc.StatusCode.RESOURCE_EXHAUSTED
             found = _details(err)
