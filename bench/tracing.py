@@ -17,13 +17,12 @@ from __future__ import annotations
 import argparse
 import asyncio
 import os
-import statistics
 import sys
 import tempfile
 from pathlib import Path
 from typing import Any
 
-from bench.common import machine, write
+from bench.common import Runs, machine, side_by_side, worst_cost, write
 from bench.gateway import CONCURRENCY, GRPC_CHANNELS, _cpus, _run_driver, _Server
 
 CONFIGS = ("off", "on")
@@ -109,43 +108,10 @@ def measure(*, rounds: int = ROUNDS, quick: bool = False) -> dict[str, Any]:
     return results
 
 
-def _median(runs: list[dict[str, Any]], key: str) -> float:
-    return round(statistics.median(float(r[key]) for r in runs), 2)
-
-
-def _summary(runs: dict[str, dict[str, list[dict[str, Any]]]]) -> dict[str, Any]:
-    def cpu_ms(sat: list[dict[str, Any]]) -> float:
-        return statistics.median(r["server_cpu"] * 1000.0 / max(r["achieved_rps"], 1e-9) for r in sat)
-
-    out: dict[str, Any] = {}
-    for t in TRANSPORTS:
-        base = runs["off"][f"{t}_saturation"]
-        base_rps, base_cpu = _median(base, "achieved_rps"), cpu_ms(base)
-        for config in CONFIGS:
-            sat, opened = runs[config][f"{t}_saturation"], runs[config][f"{t}_open"]
-            rps = _median(sat, "achieved_rps")
-            # Each round's on/off pair ran back to back: their ratio cancels the machine's drift between rounds.
-            paired = [
-                on["achieved_rps"] / max(off["achieved_rps"], 1e-9)
-                for on, off in zip(runs[config][f"{t}_saturation"], base, strict=True)
-            ]
-            out[f"{t}/{config}"] = {
-                "decisions_per_s": rps,
-                "ratio_to_off": round(rps / base_rps, 3),
-                "paired_ratio_to_off": round(statistics.median(paired), 3),
-                "per_round_decisions_per_s": [r["achieved_rps"] for r in sat],
-                "saturation_p99_ms": _median(sat, "p99_ms"),
-                "open_median_ms": _median(opened, "median_ms"),
-                "open_p99_ms": _median(opened, "p99_ms"),
-                "server_cpu_ms_per_decision": round(cpu_ms(sat), 3),
-                "cpu_ratio_to_off": round(cpu_ms(sat) / base_cpu, 3),
-                "errors": sum(r["errors"] for r in sat + opened),
-            }
-    worst = min(out[f"{t}/on"]["paired_ratio_to_off"] for t in TRANSPORTS)
-    out["tracing_cost"] = round(1.0 - worst, 3)
-    out["tracing_target_met"] = 1.0 - worst <= TARGET
-    cpu_worst = max(out[f"{t}/on"]["cpu_ratio_to_off"] for t in TRANSPORTS)
-    out["tracing_cpu_cost"] = round(1.0 - 1.0 / cpu_worst, 3)  # the throughput lost at the same CPU
+def _summary(runs: Runs) -> dict[str, Any]:
+    out: dict[str, Any] = side_by_side(runs, "off", TRANSPORTS)
+    out["tracing_cost"], out["tracing_cpu_cost"] = worst_cost(out, "on", "off", TRANSPORTS, "paired_ratio")
+    out["tracing_target_met"] = out["tracing_cost"] <= TARGET
     out["tracing_cpu_target_met"] = out["tracing_cpu_cost"] <= TARGET
     return out
 
