@@ -1,15 +1,22 @@
 """Headless Chromium for UI tests: Debian's ``chromium`` and ``chromium-driver``, installed with apt-get when
-missing (like ``tests/redis_server.py`` does for redis-server), driven by selenium."""
+missing (like ``tests/redis_server.py`` does for redis-server), driven by selenium; the gateway they open, on a
+real uvicorn in a thread; and a wait for what the page shows."""
 
 from __future__ import annotations
 
+import asyncio
 import os
 import shutil
 import subprocess
 import tempfile
-from collections.abc import Iterator
+import threading
+import time
+from collections.abc import Awaitable, Callable, Iterator
 from contextlib import contextmanager
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from services.gateway.core import GatewayCore
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMEDRIVER = "/usr/bin/chromedriver"
@@ -64,3 +71,60 @@ def chromium_driver(width: int = 1440, height: int = 1300) -> Iterator[Any]:
     finally:
         driver.quit()
         profile.cleanup()
+
+
+@contextmanager
+def gateway_in_thread(build: Callable[[], Awaitable[GatewayCore]], name: str) -> Iterator[str]:
+    """The gateway core that ``build`` makes, behind its REST app on a real uvicorn on a free port, served from
+    a thread with its own event loop (selenium's calls block); yields its base URL, stops and closes on exit."""
+    import uvicorn
+
+    from services.core.settings import ServerSettings
+    from services.gateway.rest import create_app
+    from tests.gateway.conftest import free_port
+
+    port = free_port()
+    state: dict[str, Any] = {}
+    started = threading.Event()
+
+    async def main() -> None:
+        core = await build()
+        server = uvicorn.Server(
+            uvicorn.Config(
+                create_app(ServerSettings(), core), host="127.0.0.1", port=port, log_level="warning"
+            )
+        )
+        state["server"] = server
+        task = asyncio.create_task(server.serve())
+        while not server.started and not task.done():
+            await asyncio.sleep(0.02)
+        started.set()
+        try:
+            await task
+        finally:
+            await core.close()
+
+    thread = threading.Thread(target=lambda: asyncio.run(main()), name=name)
+    thread.start()
+    assert started.wait(30), "the gateway did not start"
+    try:
+        yield f"http://127.0.0.1:{port}"
+    finally:
+        state["server"].should_exit = True
+        thread.join(10)
+
+
+def wait_for(what: Callable[[], Any], timeout_s: float = 8.0, message: str = "") -> Any:
+    """``what()`` once it is truthy (an element that is not there yet may raise meanwhile), polled."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            found = what()
+            if found:
+                return found
+        except Exception:  # the element is not there (yet)
+            if time.monotonic() > deadline:
+                raise
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out: {message}")
+        time.sleep(0.05)

@@ -3,22 +3,16 @@ gateway's operations from assets the server itself serves, so it works without i
 
 from __future__ import annotations
 
-import asyncio
-import threading
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
 
 import httpx
 import pytest
-import uvicorn
 
 from services.core.rest import DOCS_ASSETS
-from services.core.settings import ServerSettings
-from services.gateway.rest import create_app
-from tests.gateway.conftest import free_port, make_core
-from tests.gateway.ui.browser import chromium_driver
-from tests.gateway.ui.test_inspector_ui import wait_for
+from services.gateway.core import GatewayCore
+from tests.gateway.conftest import make_core
+from tests.gateway.ui.browser import chromium_driver, gateway_in_thread, wait_for
 
 pytest.importorskip("selenium", reason="selenium is in the dev extra")
 
@@ -29,36 +23,13 @@ SHOTS = Path(__file__).parent / "screenshots"
 
 @pytest.fixture(scope="module")
 def server() -> Iterator[str]:
-    """The gateway (real logic, memory store) on a real uvicorn, from a thread with its own event loop."""
-    port = free_port()
-    state: dict[str, Any] = {}
-    started = threading.Event()
+    """The gateway (real logic, memory store) on a real uvicorn."""
 
-    async def main() -> None:
-        core = make_core()
-        server = uvicorn.Server(
-            uvicorn.Config(
-                create_app(ServerSettings(), core), host="127.0.0.1", port=port, log_level="warning"
-            )
-        )
-        state["server"] = server
-        task = asyncio.create_task(server.serve())
-        while not server.started and not task.done():
-            await asyncio.sleep(0.02)
-        started.set()
-        try:
-            await task
-        finally:
-            await core.close()
+    async def build() -> GatewayCore:
+        return make_core()
 
-    thread = threading.Thread(target=lambda: asyncio.run(main()), name="docs-test-server")
-    thread.start()
-    assert started.wait(30), "the gateway did not start"
-    try:
-        yield f"http://127.0.0.1:{port}"
-    finally:
-        state["server"].should_exit = True
-        thread.join(10)
+    with gateway_in_thread(build, "docs-test-server") as url:
+        yield url
 
 
 def test_the_page_loads_nothing_from_elsewhere(server: str) -> None:

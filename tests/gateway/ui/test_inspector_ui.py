@@ -6,25 +6,19 @@ Screenshots go to tests/gateway/ui/screenshots/ (git-ignored) for a person to lo
 
 from __future__ import annotations
 
-import asyncio
 import base64
-import threading
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import httpx
 import pytest
-import uvicorn
 
-from services.core.settings import ServerSettings
 from services.gateway.app import build_gateway
-from services.gateway.rest import create_app
+from services.gateway.core import GatewayCore
 from services.gateway.settings import GatewaySettings
 from services.logic.settings import LogicSettings
-from tests.gateway.conftest import free_port
-from tests.gateway.ui.browser import chromium_driver
+from tests.gateway.ui.browser import chromium_driver, gateway_in_thread, wait_for
 
 pytest.importorskip("selenium", reason="selenium is in the dev extra")
 
@@ -41,52 +35,15 @@ HAS_FRAME = BUS.exists() and MODEL.exists()
 
 @pytest.fixture(scope="module")
 def server() -> Iterator[str]:
-    """The embedded gateway, with auth, on a free port, served from a thread with its own event loop."""
-    port = free_port()
-    state: dict[str, Any] = {}
-    started = threading.Event()
+    """The embedded gateway, with auth, on a free port."""
 
-    async def main() -> None:
-        settings = GatewaySettings(api_keys=f"{KEY}=ui", perception=HAS_FRAME)
-        core = await build_gateway(settings, LogicSettings())
-        server = uvicorn.Server(
-            uvicorn.Config(
-                create_app(ServerSettings(), core), host="127.0.0.1", port=port, log_level="warning"
-            )
+    async def build() -> GatewayCore:
+        return await build_gateway(
+            GatewaySettings(api_keys=f"{KEY}=ui", perception=HAS_FRAME), LogicSettings()
         )
-        state["server"] = server
-        task = asyncio.create_task(server.serve())
-        while not server.started and not task.done():
-            await asyncio.sleep(0.02)
-        started.set()
-        try:
-            await task
-        finally:
-            await core.close()
 
-    thread = threading.Thread(target=lambda: asyncio.run(main()), name="ui-test-server")
-    thread.start()
-    assert started.wait(30), "the gateway did not start"
-    try:
-        yield f"http://127.0.0.1:{port}"
-    finally:
-        state["server"].should_exit = True
-        thread.join(10)
-
-
-def wait_for(what: Callable[[], Any], timeout_s: float = 8.0, message: str = "") -> Any:
-    deadline = time.monotonic() + timeout_s
-    while True:
-        try:
-            found = what()
-            if found:
-                return found
-        except Exception:  # the element is not there (yet)
-            if time.monotonic() > deadline:
-                raise
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out: {message}")
-        time.sleep(0.05)
+    with gateway_in_thread(build, "ui-test-server") as url:
+        yield url
 
 
 def steps() -> list[dict[str, Any]]:
