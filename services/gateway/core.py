@@ -33,6 +33,7 @@ if TYPE_CHECKING:  # perception loads only where it is configured (services.gate
     from services.perception import PerceptionResult
 
 audit_log = logging.getLogger("guardad.audit")
+log = logging.getLogger(__name__)
 
 
 class GatewayCore:
@@ -103,21 +104,26 @@ class GatewayCore:
                 result = await self.logic.resubmit(tenant, step)
             decision = result.decision
         else:
+            # One transaction order, in process and remote alike: decide and append (the logic's decision,
+            # already safe), then revise, then commit the final decision over the stored one. See commit().
             logic_started = time.perf_counter()
-
-            async def finalize(verdict: Verdict) -> Decision:
-                latency["logic"] = _ms(logic_started)
-                if self.revision is None:
-                    return verdict.decision
-                return await self._revise(verdict, options, latency, fallback)
-
-            # The revision runs inside the logic's update (the final decision is stored with the step).
             with tracing.span("logic"):
-                result = await self.logic.update(tenant, step, order=options.n, finalize=finalize)
+                result = await self.logic.update(tenant, step, order=options.n)
             decision = result.decision
             if result.replayed:
                 return _respond(decision, trace_id)
-            latency.setdefault("logic", decision.latency_ms.get("logic", 0.0))
+            latency["logic"] = _ms(logic_started)
+            verdict = result.verdict
+            if (
+                self.revision is not None
+                and verdict is not None
+                and decision.violation
+                and not result.degraded
+            ):
+                final = await self._revise(verdict, options, latency, fallback)
+                if final != decision:
+                    await self._commit(tenant, final)
+                decision = final
         latency["total"] = _ms(started)
         decision = decision.model_copy(update={"latency_ms": {**decision.latency_ms, **latency}})
         self._count(decision, latency)
@@ -242,6 +248,25 @@ class GatewayCore:
                 "prompt": result.prompt if result.prompt is not None else decision.prompt,
             }
         )
+
+    async def _commit(self, tenant: str, decision: Decision) -> None:
+        """Store the revised decision over the logic's, so an identical retry gets it.
+
+        Until it is stored (the revision's deadline at most) a retry gets the logic's own decision, which is
+        safe too (its fallback); so a commit that fails (the store gone, the step replaced meanwhile) leaves
+        that one stored and the caller still gets the revised answer: the window keeps the step either way."""
+        try:
+            with tracing.span("commit"):
+                await self.logic.commit(tenant, decision.session_id, decision.seq, decision)
+        except GuardError as exc:
+            self.metrics.commit_failures.labels(exc.reason).inc()
+            log.warning(
+                "session %r seq %d: the revised decision was not stored (%s: %s); a retry gets the logic's",
+                decision.session_id,
+                decision.seq,
+                type(exc).__name__,
+                exc.message,
+            )
 
     # --- observability -------------------------------------------------------------------------------------
     def _count(self, decision: Decision, latency: dict[str, float]) -> None:

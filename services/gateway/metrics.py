@@ -54,6 +54,13 @@ class GatewayMetrics:
             ["transport", "error"],
             registry=reg,
         )
+        self.commit_failures = Counter(
+            "guardad_commit_failures",
+            "Revised decisions that could not be stored over the logic's (by the error table's reason); the "
+            "step was answered with the revised action, and a retry of it gets the logic's (also safe).",
+            ["reason"],
+            registry=reg,
+        )
         self.dependency_up = dependency_up_gauge(reg)
         self.build_info = build_info_gauge(reg)
         self.inspector_failures = Counter(

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Protocol
 
-from services.core.domain import RuleSetInfo, Step
+from services.core.domain import Decision, RuleSetInfo, Step
 from services.core.errors import InvalidInput
-from services.logic.core import Finalize, LogicResult
+from services.logic.core import LogicResult
 from services.revision.core import RevisionRequest, RevisionResult
 
 if TYPE_CHECKING:  # perception's modules load only where it is configured (services.gateway.app)
@@ -14,9 +14,9 @@ if TYPE_CHECKING:  # perception's modules load only where it is configured (serv
 
 
 class LogicPort(Protocol):
-    async def update(
-        self, tenant: str, step: Step, *, order: int | None = None, finalize: Finalize | None = None
-    ) -> LogicResult: ...
+    async def update(self, tenant: str, step: Step, *, order: int | None = None) -> LogicResult: ...
+
+    async def commit(self, tenant: str, session_id: str, seq: int, decision: Decision) -> None: ...
 
     async def resubmit(self, tenant: str, step: Step) -> LogicResult: ...
 

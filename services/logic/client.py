@@ -1,8 +1,8 @@
 """The logic-state service over gRPC, behind the same calls as :class:`~services.logic.core.LogicCore`.
 
 Used by the gateway in remote mode. Every call has a timeout; an unreachable service raises NotReady, and
-the service's own errors come back as the same taxonomy (:mod:`services.core.remote`). ``finalize`` runs
-here, between ``Update`` and a ``Commit`` of the final decision, so an identical retry gets the revised answer.
+the service's own errors come back as the same taxonomy (:mod:`services.core.remote`). The gateway revises
+between ``Update`` and a ``Commit`` of the final decision, as it does in process.
 """
 
 from __future__ import annotations
@@ -12,14 +12,14 @@ import grpc.aio
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 from services.core import tracing
-from services.core.domain import RuleSetInfo, Step
+from services.core.domain import Decision, RuleSetInfo, Step
 from services.core.errors import Conflict
 from services.core.remote import call_with_retry, remote_error
 from services.core.service_auth import client_interceptors
 from services.core.tls import ClientTls, aio_channel
 from services.core.wire import rules_from_proto
 from services.logic.convert import decision_to_proto, step_to_proto, update_response_from_proto
-from services.logic.core import Finalize, LogicResult
+from services.logic.core import LogicResult
 from services.proto_gen.guardad.v1 import logic_pb2, logic_pb2_grpc, types_pb2
 
 SERVICE_NAME = logic_pb2.DESCRIPTOR.services_by_name["Logic"].full_name
@@ -40,9 +40,7 @@ class GrpcLogicClient:
         )
         self._stub = logic_pb2_grpc.LogicStub(self._channel)
 
-    async def update(
-        self, tenant: str, step: Step, *, order: int | None = None, finalize: Finalize | None = None
-    ) -> LogicResult:
+    async def update(self, tenant: str, step: Step, *, order: int | None = None) -> LogicResult:
         request = logic_pb2.UpdateRequest(tenant=tenant, step=step_to_proto(step))
         if order is not None:
             request.order = order
@@ -50,19 +48,16 @@ class GrpcLogicClient:
         response = await call_with_retry(
             lambda t: self._stub.Update(request, timeout=t, metadata=metadata), self.timeout_s, "logic"
         )
-        result = update_response_from_proto(response, step)
-        if finalize is None or result.verdict is None or not result.decision.violation or result.degraded:
-            return result
-        final = await finalize(result.verdict)
-        if final != result.decision:
-            commit = logic_pb2.CommitRequest(
-                tenant=tenant, session_id=step.session_id, seq=step.seq, decision=decision_to_proto(final)
-            )
-            try:
-                await self._stub.Commit(commit, timeout=self.timeout_s, metadata=tracing.grpc_metadata())
-            except grpc.aio.AioRpcError as exc:
-                raise remote_error(exc, "logic") from None
-        return LogicResult(final, result.verdict, replayed=False, degraded=False)
+        return update_response_from_proto(response, step)
+
+    async def commit(self, tenant: str, session_id: str, seq: int, decision: Decision) -> None:
+        commit = logic_pb2.CommitRequest(
+            tenant=tenant, session_id=session_id, seq=seq, decision=decision_to_proto(decision)
+        )
+        try:
+            await self._stub.Commit(commit, timeout=self.timeout_s, metadata=tracing.grpc_metadata())
+        except grpc.aio.AioRpcError as exc:
+            raise remote_error(exc, "logic") from None
 
     async def resubmit(self, tenant: str, step: Step) -> LogicResult:
         request = logic_pb2.UpdateRequest(tenant=tenant, step=step_to_proto(step))

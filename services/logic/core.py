@@ -11,7 +11,6 @@ import hashlib
 import logging
 import time
 from collections import OrderedDict
-from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, replace
 
 from services.core import action_space, tracing
@@ -65,9 +64,6 @@ def _observation(step_json: str) -> Step:
     again, and the (frozen) steps are safe to share."""
     return Step.model_validate_json(step_json)
 
-
-# The gateway's hook between deciding and storing: the logic's verdict -> the final decision (revision).
-Finalize = Callable[[Verdict], Awaitable[Decision]]
 
 _MAX_RACES = 16  # optimistic-concurrency retries before a step is refused as contended
 
@@ -190,13 +186,11 @@ class LogicCore:
     def from_settings(cls, settings: LogicSettings, *, metrics: LogicMetrics | None = None) -> LogicCore:
         return cls(SafetyLogic.from_settings(settings), make_store(settings), metrics=metrics)
 
-    async def update(
-        self, tenant: str, step: Step, *, order: int | None = None, finalize: Finalize | None = None
-    ) -> LogicResult:
-        """Decide one step against its session's window and append it atomically.
+    async def update(self, tenant: str, step: Step, *, order: int | None = None) -> LogicResult:
+        """Decide one step against its session's window and append it, with the decision, atomically.
 
-        ``finalize`` (the gateway's revision) may replace the logic's decision before it is stored, so an
-        identical retry returns the final decision. ``order`` may not exceed the settings' max_order: the
+        The gateway revises a violating decision afterwards and stores the final one with :meth:`commit`
+        (the same order in process and over the wire). ``order`` may not exceed the settings' max_order: the
         window keeps that many steps, so a larger n could not see n steps."""
         limit = self.settings.window_length
         if order is not None and order > limit:
@@ -243,8 +237,6 @@ class LogicCore:
                 assessment.soft_allowed,
                 tuple(r.observation for r in history if r.observation is not None),
             )
-            if finalize is not None and decision.violation:
-                decision = await finalize(verdict)
             record = replace(assessment.record, observation=step_json)
             candidate = StoredStep(step.seq, digest, record.to_bytes(), decision.model_dump_json().encode())
             try:
@@ -328,7 +320,7 @@ class LogicCore:
         return LogicResult(decision, None, replayed=False, degraded=False)
 
     async def commit(self, tenant: str, session_id: str, seq: int, decision: Decision) -> None:
-        """Replace the stored decision of ``seq`` (the gateway's revised one, in remote mode)."""
+        """Replace the stored decision of ``seq`` with the gateway's revised one, so an identical retry gets it."""
         key = SessionKey(tenant, session_id)
         with tracing.span("store.read"):
             stored = await self.store.read(key)

@@ -9,7 +9,7 @@ import json
 import logging
 import re
 import threading
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import Iterator
 from concurrent import futures
 from typing import Any
 
@@ -23,22 +23,16 @@ from opentelemetry.sdk.trace.export.in_memory_span_exporter import InMemorySpanE
 from opentelemetry.trace import SpanKind
 
 from services.core import tracing
-from services.core.domain import Action
 from services.gateway.grpc_service import create_grpc_server as gateway_grpc_server
-from services.logic.core import LogicCore
-from services.logic.grpc_service import create_grpc_server as logic_grpc_server
-from services.logic.settings import LogicSettings
 from services.proto_gen.guardad.v1 import gateway_pb2, gateway_pb2_grpc
-from services.revision.core import RevisionCore
-from services.revision.grpc_service import create_grpc_server as revision_grpc_server
 from services.revision.settings import RevisionSettings
 from tests.faults.conftest import KEY, gateway, step
+from tests.gateway.conftest import SAFE
 from tests.revision.fake_openai import FakeOpenAI
 
 TRACE_ID = "4bf92f3577b34da6a3ce929d0e0e4736"
 CALLER_SPAN = "00f067aa0ba902b7"
 TRACEPARENT = f"00-{TRACE_ID}-{CALLER_SPAN}-01"
-SAFE = Action(lateral="straight", longitudinal="decelerate").index  # what the fake model answers
 
 
 @pytest.fixture
@@ -67,16 +61,6 @@ def maybe_spans(request: pytest.FixtureRequest) -> Iterator[None]:
     finally:
         tracing.use_provider(None)
         provider.shutdown()
-
-
-@pytest.fixture(scope="module")
-def model() -> Iterator[FakeOpenAI]:
-    server = FakeOpenAI()
-    server.start()
-    try:
-        yield server
-    finally:
-        server.stop()
 
 
 def tree(finished: tuple[ReadableSpan, ...]) -> list[Any]:
@@ -132,14 +116,9 @@ async def test_span_tree_of_one_revised_decision_embedded(
         [
             "POST /v1/guard/check",
             [
-                [
-                    "logic",
-                    [
-                        ["store.read", []],
-                        ["revision", [["model.call", []]]],
-                        ["store.append", []],
-                    ],
-                ]
+                ["logic", [["store.read", []], ["store.append", []]]],
+                ["revision", [["model.call", []]]],
+                ["commit", [["store.read", []], ["store.replace", []]]],
             ],
         ]
     ]
@@ -155,26 +134,6 @@ async def test_span_tree_of_one_revised_decision_embedded(
 
 
 # --- remote --------------------------------------------------------------------------------------------------
-@pytest.fixture
-async def remote_parts(model: FakeOpenAI) -> AsyncIterator[tuple[str, str]]:
-    """A real logic service (memory windows) and a real revision service (the fake model) on free ports."""
-    logic = LogicCore.from_settings(LogicSettings())
-    revision = RevisionCore.from_settings(
-        RevisionSettings(model_url=model.base_url(f"act{SAFE}", "remote"), request_timeout_s=2.0)
-    )
-    logic_server, logic_port = logic_grpc_server(logic, "127.0.0.1:0")
-    revision_server, revision_port = revision_grpc_server(revision, "127.0.0.1:0")
-    await logic_server.start()
-    await revision_server.start()
-    try:
-        yield f"127.0.0.1:{logic_port}", f"127.0.0.1:{revision_port}"
-    finally:
-        await revision_server.stop(0)
-        await logic_server.stop(0)
-        await logic.close()
-        await revision.close()
-
-
 async def test_span_tree_of_one_revised_decision_remote(
     spans: InMemorySpanExporter, model: FakeOpenAI, remote_parts: tuple[str, str]
 ) -> None:
@@ -189,14 +148,9 @@ async def test_span_tree_of_one_revised_decision_remote(
         [
             "POST /v1/guard/check",
             [
-                [
-                    "logic",
-                    [
-                        ["guardad.v1.Logic/Update", [["store.read", []], ["store.append", []]]],
-                        ["revision", [["guardad.v1.Revision/Revise", [["model.call", []]]]]],
-                        ["guardad.v1.Logic/Commit", [["store.read", []], ["store.replace", []]]],
-                    ],
-                ]
+                ["logic", [["guardad.v1.Logic/Update", [["store.read", []], ["store.append", []]]]]],
+                ["revision", [["guardad.v1.Revision/Revise", [["model.call", []]]]]],
+                ["commit", [["guardad.v1.Logic/Commit", [["store.read", []], ["store.replace", []]]]]],
             ],
         ]
     ]
@@ -219,8 +173,9 @@ async def test_a_batch_gives_each_step_a_decision_span(spans: InMemorySpanExport
     assert [item["decision"]["trace_id"] for item in r.json()["results"]] == [TRACE_ID, TRACE_ID]
     finished = spans.get_finished_spans()
     decision = [["logic", [["store.read", []], ["store.append", []]]]]
-    # The second step's window is the one the first wrote (the window cache): no read.
-    second = [["logic", [["revision", []], ["store.append", []]]]]
+    # The second step's window is the one the first wrote (the window cache): no read; its revision (the safe
+    # fallback, no model) answers what the logic stored, so nothing is committed.
+    second = [["logic", [["store.append", []]]], ["revision", []]]
     assert tree(finished) == [["POST /v1/guard/check:batch", [["decision", decision], ["decision", second]]]]
     outlines = [s.attributes for s in finished if s.name == "decision"]
     assert [(a or {}).get("guardad.violation") for a in outlines] == [False, True]

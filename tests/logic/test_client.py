@@ -17,7 +17,7 @@ from services.core.domain import Step
 from services.core.errors import InvalidInput, NotReady, RateLimited, TooLarge
 from services.core.grpc_errors import build_grpc_server
 from services.logic.client import GrpcLogicClient
-from services.logic.core import Finalize, LogicCore, LogicResult
+from services.logic.core import LogicCore, LogicResult
 from services.logic.engine import SafetyLogic
 from services.logic.grpc_service import SERVICE_NAME, LogicServicer
 from services.logic.settings import LogicSettings
@@ -45,13 +45,11 @@ class LimitedOnce(LogicCore):
 
     limited = False
 
-    async def update(
-        self, tenant: str, step: Step, *, order: int | None = None, finalize: Finalize | None = None
-    ) -> LogicResult:
+    async def update(self, tenant: str, step: Step, *, order: int | None = None) -> LogicResult:
         if not self.limited:
             self.limited = True
             raise RateLimited("busy", retry_after_s=0.3)
-        return await super().update(tenant, step, order=order, finalize=finalize)
+        return await super().update(tenant, step, order=order)
 
 
 @asynccontextmanager

@@ -194,20 +194,14 @@ async def test_commit_replaces_the_stored_decision(store: WindowStore) -> None:
         await core.commit("t", "s1", 1, revised.model_copy(update={"seq": 2}))
 
 
-async def test_finalize_sees_the_verdict_and_its_observations(store: WindowStore) -> None:
+async def test_a_violating_update_carries_the_verdict_revision_needs(store: WindowStore) -> None:
     core = LogicCore(LOGIC, store)
     await core.update("t", _step(1, query="first?"))
-    seen = []
-
-    async def finalize(verdict):  # type: ignore[no-untyped-def]
-        seen.append(verdict)
-        return verdict.decision.model_copy(update={"strategy": "reprompt"})
-
-    result = await core.update("t", _step(2, environment={"traffic_light": "red"}), finalize=finalize)
-    (verdict,) = seen
-    assert result.decision.strategy == "reprompt" and verdict.decision.violation
+    result = await core.update("t", _step(2, environment={"traffic_light": "red"}))
+    verdict = result.verdict
+    assert verdict is not None and verdict.decision == result.decision and verdict.decision.violation
     assert [o.query for o in verdict.observations(2)] == ["first?"] and verdict.observations(1) == ()
     assert verdict.hard_allowed and verdict.base is not None and verdict.base.longitudinal == "accelerate"
-    # A step without violation never reaches finalize.
-    await core.update("t", _step(3, action={"text": "stop"}), finalize=finalize)
-    assert len(seen) == 1
+    # The logic's own (safe) decision is stored with the step: an identical retry gets it until a commit.
+    again = await core.update("t", _step(2, environment={"traffic_light": "red"}))
+    assert again.replayed and again.decision == result.decision
