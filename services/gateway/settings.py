@@ -38,6 +38,11 @@ class GatewaySettings(BaseSettings):
     tls_key_file: Path | None = None
     """PEM private key of ``tls_cert_file``."""
 
+    tls_reload_check_s: float = Field(default=5.0, ge=0.0)
+    """How often, at most, a call to a remote service checks whether the CA, certificate or key files changed
+    (0: at every call); a changed set that loads is used for new calls without a restart, one that does not is
+    logged and the old one stays."""
+
     service_token_file: Path | None = None
     """File holding the service token the remote logic, perception and revision services require (their
     GUARDAD_SERVICE_TOKEN_FILE), sent with every call to them."""
@@ -127,4 +132,4 @@ class GatewaySettings(BaseSettings):
         """How the gateway secures its calls to the remote services (None: plaintext)."""
         if self.tls_ca_file is None:
             return None
-        return ClientTls(self.tls_ca_file, self.tls_cert_file, self.tls_key_file)
+        return ClientTls(self.tls_ca_file, self.tls_cert_file, self.tls_key_file, self.tls_reload_check_s)

@@ -234,6 +234,39 @@ async def test_the_gateway_reaches_a_logic_service_that_requires_mutual_tls(pki:
         await core.close()
 
 
+async def test_the_gateways_client_certificate_reloads_without_a_restart(pki: Pki, tmp_path: Path) -> None:
+    core = LogicCore.from_settings(LogicSettings(store="memory"))
+    tls = ServerTls(pki.live.cert, pki.live.key, pki.ca.cert_file)  # mutual TLS: the CA must sign the client
+    server, port = create_logic_grpc_server(core, "127.0.0.1:0", tls.grpc_credentials())
+    await server.start()
+    own = Pem(tmp_path / "gateway.pem", tmp_path / "gateway.key")  # the files the gateway reads
+    shutil.copy(pki.stranger.cert, own.cert)  # to begin with, a certificate the other CA signed
+    shutil.copy(pki.stranger.key, own.key)
+    gateway = GatewaySettings(
+        logic_target=f"127.0.0.1:{port}",
+        tls_ca_file=pki.ca.cert_file,
+        tls_cert_file=own.cert,
+        tls_key_file=own.key,
+        tls_reload_check_s=0.0,
+    )
+    client = GrpcLogicClient(gateway.logic_target, timeout_s=3.0, tls=gateway.client_tls())
+    try:
+        assert not await client.ready()  # refused in the handshake
+        # The renewed certificate (a rotated Secret): the same client, no restart, is now answered.
+        replace(pki.client.cert, own.cert)
+        replace(pki.client.key, own.key)
+        assert await client.ready()
+        assert (await client.rules()).version
+        # A set that does not load (a key that does not match the certificate) is not taken: the old one stays.
+        replace(pki.stranger.key, own.key)
+        assert await client.ready()
+        assert (await client.rules()).version
+    finally:
+        await client.close()
+        await server.stop(0)
+        await core.close()
+
+
 def test_tls_settings_are_checked(pki: Pki, tmp_path: Path) -> None:
     with pytest.raises(ValidationError, match="set together"):
         ServerSettings(tls_cert_file=pki.live.cert)
