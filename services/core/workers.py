@@ -31,6 +31,7 @@ Serve = Callable[[ServerSettings], Coroutine[Any, Any, None]]
 
 _STOP_GRACE_S = 15.0  # how long stopping workers may take before they are killed
 _POLL_S = 0.2
+_WORKER = "guardad-worker-"  # the workers' process names
 
 
 def check_workers(server: ServerSettings, shared_state: bool, what: str = "") -> None:
@@ -56,7 +57,7 @@ def run_workers(server: ServerSettings, serve: Serve, *, log_level: str | None =
         return 0
     context = multiprocessing.get_context("spawn")  # no inherited event loops, threads or sockets
     children: list[BaseProcess] = [
-        context.Process(target=_worker, args=(serve, server, log_level), name=f"guardad-worker-{i}")
+        context.Process(target=_worker, args=(serve, server, log_level), name=f"{_WORKER}{i}")
         for i in range(server.workers)
     ]
     stopping = False
@@ -93,6 +94,16 @@ def run_workers(server: ServerSettings, serve: Serve, *, log_level: str | None =
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
+
+
+def reload_every_worker() -> bool:
+    """Ask the supervisor to pass SIGHUP (the rules' reload) to every worker, this one included; False when this
+    process is not a worker of :func:`run_workers` (a single-process server: nothing else to tell)."""
+    parent = multiprocessing.parent_process()
+    if parent is None or parent.pid is None or not multiprocessing.current_process().name.startswith(_WORKER):
+        return False
+    os.kill(parent.pid, signal.SIGHUP)
+    return True
 
 
 def _stop(children: list[BaseProcess]) -> None:

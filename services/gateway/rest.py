@@ -9,7 +9,6 @@ from fastapi import FastAPI, Header, Path, Response
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from services.core.domain import RuleSetInfo
-from services.core.errors import Conflict
 from services.core.health import DependencyCheck
 from services.core.metrics import http_error_reason
 from services.core.rest import (
@@ -24,6 +23,7 @@ from services.core.rest import (
 )
 from services.core.settings import ServerSettings
 from services.core.tracing import TraceContext
+from services.core.workers import reload_every_worker
 from services.gateway.core import GatewayCore
 from services.gateway.inspector_rest import add_inspector_routes
 from services.gateway.metrics import GatewayMetrics
@@ -84,14 +84,14 @@ def create_app(settings: ServerSettings, core: GatewayCore) -> FastAPI:
     @app.post("/v1/rules:reload", response_model=RuleSetInfo, responses=RELOAD_ERRORS)
     async def reload_rules(authorization: Authorization = None) -> Response:
         """Read the rule file again (admin key): the new rules replace the old only if the file is valid (else
-        400 with the file:line:col error, and the old rules stay)."""
+        400 with the file:line:col error, and the old rules stay). With several workers, the worker that took
+        the request reloads first; only if the file is valid does it have every worker reload (SIGHUP through
+        the supervisor; each validates the file again), so the answer is this worker's new rules."""
         core.authorize_admin(authorization)
+        info = await core.reload_rules()
         if settings.workers > 1:
-            raise Conflict(
-                "with GUARDAD_WORKERS > 1 a request reaches one worker: send SIGHUP to the server's parent "
-                "process, which passes it to every worker"
-            )
-        return model_response(await core.reload_rules())
+            reload_every_worker()
+        return model_response(info)
 
     add_inspector_routes(app, core)
     app.add_middleware(BodySizeLimit, limit=settings.max_body_bytes)

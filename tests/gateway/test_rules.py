@@ -3,6 +3,11 @@ key only) reloads it, validated before the swap; in remote mode both go to the l
 
 from __future__ import annotations
 
+import asyncio
+import os
+import subprocess
+import sys
+import time
 from collections.abc import AsyncIterator
 from pathlib import Path
 
@@ -27,6 +32,7 @@ from services.logic.grpc_service import create_grpc_server as logic_grpc_server
 from services.logic.rules import rules_version
 from services.logic.settings import DEFAULT_RULES, LogicSettings
 from services.proto_gen.guardad.v1 import gateway_pb2_grpc, types_pb2
+from tests.redis_server import ensure_redis_url, free_port, unique_prefix
 
 RULES_A = DEFAULT_RULES.read_text(encoding="utf-8")
 RULES_B = RULES_A.replace('"Red light detected."', '"Red light (rule set B)."')
@@ -134,11 +140,70 @@ async def test_reload_swaps_a_valid_file_and_rejects_a_bad_one(tmp_path: Path) -
     assert listed["version"] == third["rules_version"] == rules_version(RULES_B)  # the old rules stay
 
 
-async def test_reload_with_several_workers_is_refused(tmp_path: Path) -> None:
-    app = create_app(ServerSettings(workers=2), _gateway(tmp_path / "rules.mln"))
-    async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://guard") as client:
-        r = await client.post("/v1/rules:reload", headers=ADMIN)
-    assert r.status_code == 409 and "SIGHUP" in r.json()["detail"]
+async def test_reload_on_a_multi_worker_gateway_reaches_every_worker(tmp_path: Path) -> None:
+    """`guardad serve` with two workers: the request's worker validates the file, then has every worker reload
+    it; a bad file is refused by the first and reaches none."""
+    path = tmp_path / "rules.mln"
+    path.write_text(RULES_A, encoding="utf-8")
+    port = free_port()
+    env = {
+        **os.environ,
+        "GUARDAD_PORT": str(port),
+        "GUARDAD_GRPC_PORT": str(free_port()),
+        "GUARDAD_WORKERS": "2",
+        "GUARDAD_GATEWAY_PERCEPTION": "false",
+        "GUARDAD_GATEWAY_API_KEYS": "key-acme=acme",
+        "GUARDAD_GATEWAY_ADMIN_API_KEYS": "admin-key",
+        "GUARDAD_GATEWAY_HISTORY_STORE": "off",
+        "GUARDAD_LOGIC_STORE": "redis",
+        "GUARDAD_LOGIC_REDIS_URL": ensure_redis_url(),
+        "GUARDAD_LOGIC_REDIS_PREFIX": unique_prefix(),
+        "GUARDAD_LOGIC_RULES_PATH": str(path),
+    }
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "clients.cli", "serve"],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    fresh = httpx.Limits(max_keepalive_connections=0)  # a connection per request: both workers answer
+    try:
+        async with httpx.AsyncClient(
+            base_url=f"http://127.0.0.1:{port}", timeout=5.0, limits=fresh
+        ) as client:
+
+            async def versions(n: int) -> set[str]:
+                return {(await client.get("/v1/rules", headers=TENANT)).json()["version"] for _ in range(n)}
+
+            async def settle(want: str, timeout_s: float) -> set[str]:
+                deadline, seen = time.monotonic() + timeout_s, set()
+                while time.monotonic() < deadline:
+                    try:
+                        seen = await versions(16)
+                    except httpx.TransportError:
+                        seen = set()
+                    if seen == {want}:
+                        break
+                    assert proc.poll() is None, "the server exited"
+                    await asyncio.sleep(0.2)
+                return seen
+
+            assert await settle(rules_version(RULES_A), 90.0) == {rules_version(RULES_A)}
+            await asyncio.sleep(2.0)  # both workers up (each binds the port when it is ready)
+            path.write_text(RULES_B, encoding="utf-8")
+            reloaded = await client.post("/v1/rules:reload", headers=ADMIN)
+            assert reloaded.status_code == 200 and reloaded.json()["version"] == rules_version(RULES_B)
+            assert await settle(rules_version(RULES_B), 20.0) == {rules_version(RULES_B)}
+
+            path.write_text(RULES_B + '\nconstraint Bad hard : Stop "x"\n', encoding="utf-8")
+            rejected = await client.post("/v1/rules:reload", headers=ADMIN)
+            assert rejected.status_code == 400 and rejected.json()["error"] == "RuleError"
+            await asyncio.sleep(1.0)
+            assert await versions(24) == {rules_version(RULES_B)}  # no worker took the bad file
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+    assert proc.returncode == 0
 
 
 async def test_remote_mode_lists_the_logic_services_rules_and_refuses_a_reload() -> None:
