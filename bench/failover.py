@@ -29,6 +29,7 @@ import asyncio
 import json
 import tempfile
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -228,10 +229,12 @@ async def run_failover(
     warmup_s: float = 4.0,
     after_s: float = 4.0,
     lag_s: float = 0.0,
+    replicas: int = 1,
 ) -> dict[str, Any]:
-    """One scenario: start the topology and a two-worker gateway, drive it, kill a master, verify."""
+    """One scenario: start the topology and a two-worker gateway, drive it, kill a master, verify.
+    ``replicas``: a cluster's replicas per master (the Sentinel set-up always has two)."""
     topology: RedisClusterServers | RedisSentinelServers = (
-        RedisClusterServers(node_timeout_ms=NODE_TIMEOUT_MS)
+        RedisClusterServers(node_timeout_ms=NODE_TIMEOUT_MS, replicas=replicas)
         if topology_kind == "cluster"
         else RedisSentinelServers(down_after_ms=NODE_TIMEOUT_MS)
     )
@@ -239,14 +242,14 @@ async def run_failover(
     with topology:
         if isinstance(topology, RedisClusterServers):
             victim_port = topology.primaries()[0]
-            replicas = [topology.replica_of(victim_port)]
+            candidates = topology.replicas_of(victim_port)
             victim = topology.server(victim_port)
             settings = LogicSettings(
                 store="redis", redis_mode="cluster", redis_cluster_nodes=tuple(topology.nodes)
             )
         else:
             victim, victim_port = topology.master, topology.master.port
-            replicas = [s.port for s in topology.replicas]
+            candidates = [s.port for s in topology.replicas]
             settings = LogicSettings(
                 store="redis",
                 redis_mode="sentinel",
@@ -277,10 +280,12 @@ async def run_failover(
                     for i, v in enumerate(vehicles)
                 ]
                 await asyncio.sleep(warmup_s)
-                lagging: RedisServer | None = None
+                lagging_servers: list[RedisServer] = []
                 if lag_s > 0:
-                    lagging = next(s for s in topology.servers if s.port == replicas[0])
-                    lagging.pause()
+                    # Every replica of the victim: a failover then promotes one that is behind.
+                    lagging_servers = [s for s in topology.servers if s.port in candidates]
+                    for lagging in lagging_servers:
+                        lagging.pause()
                     # And the link dropped: what the master sends from now on waits in no socket buffer (a
                     # killed process's unsent socket data still reaches a stopped peer on loopback).
                     with redis.Redis(host=HOST, port=victim_port, socket_timeout=2.0) as master:
@@ -288,9 +293,9 @@ async def run_failover(
                     await asyncio.sleep(lag_s)
                 clock.killed_at = time.monotonic()
                 victim.kill()
-                if lagging is not None:
+                for lagging in lagging_servers:
                     lagging.resume()
-                await asyncio.wait_for(_watch_promotion(replicas, victim_port, clock), 60.0)
+                await asyncio.wait_for(_watch_promotion(candidates, victim_port, clock), 60.0)
                 await asyncio.sleep(RESTART_AFTER_S)
                 victim.start()  # rejoins as a replica of the new master
                 await asyncio.sleep(after_s)
@@ -304,7 +309,8 @@ async def run_failover(
             verified = await _verify(vehicles, store)
         finally:
             await store.close()
-    return _summarise(topology_kind, wait_replicas, lag_s, sessions, rate, vehicles, clock, verified)
+    summary = _summarise(topology_kind, wait_replicas, lag_s, sessions, rate, vehicles, clock, verified)
+    return {**summary, "replicas_per_master": len(candidates)}
 
 
 def _summarise(
@@ -364,13 +370,18 @@ def _summarise(
 # that load alone queued decisions for over a second before any fault.
 SESSIONS = 50
 RATE = 100.0
-SCENARIOS: tuple[tuple[Topology, int, float], ...] = (
-    ("cluster", 0, 0.0),
-    ("cluster", 1, 0.0),
-    ("cluster", 0, 1.0),
-    ("cluster", 1, 1.0),
-    ("sentinel", 0, 0.0),
-    ("sentinel", 1, 0.0),
+# (topology, WAIT replicas, lag s, a cluster's replicas per master). With one replica per master, the replica
+# promoted has none of its own until the old master rejoins, so WAIT 1 answers degraded until then; with two,
+# the promoted one still has a replica.
+SCENARIOS: tuple[tuple[Topology, int, float, int], ...] = (
+    ("cluster", 0, 0.0, 1),
+    ("cluster", 1, 0.0, 1),
+    ("cluster", 0, 1.0, 1),
+    ("cluster", 1, 1.0, 1),
+    ("cluster", 1, 0.0, 2),
+    ("cluster", 1, 1.0, 2),
+    ("sentinel", 0, 0.0, 2),
+    ("sentinel", 1, 0.0, 2),
 )
 
 
@@ -380,7 +391,8 @@ def _markdown(r: dict[str, Any]) -> str:
     for s in r["scenarios"]:
         same = s["retry_same_decision"]
         rows.append(
-            f"| {s['topology']} | {s['wait_replicas']} | {s['replica_lag_s']:g} | {s['requests']} | "
+            f"| {s['topology']} | {_replicas(s)} | {s['wait_replicas']} | "
+            f"{s['replica_lag_s']:g} | {s['requests']} | "
             f"{s['status_5xx']} | {s['failed_requests']} | {s['failover_s']} | {s['recovered_s']} "
             f"({s['recovered_after_failover_s']:+}) | {s['degraded_after_kill']} ({s['sessions_degraded']}) | "
             f"{s['lost_steps']} | {s['corrupted_windows']} | {s['stored_though_degraded']} | "
@@ -398,14 +410,15 @@ def _markdown(r: dict[str, Any]) -> str:
         "in time even before a fault), each session's steps in order. After 4 s one master is SIGKILLed; the "
         f"topologies detect it after {NODE_TIMEOUT_MS} ms (cluster-node-timeout, sentinel "
         "down-after-milliseconds); the killed node is restarted 1 s after the promotion and rejoins as a "
-        "replica. 'lag' stops the master's replica (SIGSTOP) and drops its replication link (CLIENT KILL "
-        "TYPE replica) for that long before the kill, and resumes it with the kill: the replica is behind, "
+        "replica. 'lag' stops the master's replicas (SIGSTOP) and drops their replication links (CLIENT KILL "
+        "TYPE replica) for that long before the kill, and resumes them with the kill: the replicas are behind, "
         "as behind a partition, and the writes it missed are what a failover loses. The run shared the "
         "machine with other work (the load averages above), so its latencies are the loaded machine's.\n\n"
-        "| topology | WAIT replicas | lag s | requests | 5xx | failed | failover s | recovered s (after "
-        "failover) | degraded after kill (sessions) | lost steps | corrupted windows | stored though degraded "
-        "| retry same decision (first answer not degraded; degraded) | steady median / p99 ms |\n"
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n\n"
+        "| topology | replicas per master | WAIT replicas | lag s | requests | 5xx | failed | failover s | "
+        "recovered s (after failover) | degraded after kill (sessions) | lost steps | corrupted windows | "
+        "stored though degraded | retry same decision (first answer not degraded; degraded) | steady median "
+        "/ p99 ms |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n\n"
         "- failover: kill -> a replica reports role master; recovered: kill -> the last degraded answer "
         "(target: within the failover time + 1 s).\n"
         "- lost steps: answered not degraded, but missing from the window read back after the run (every "
@@ -472,9 +485,27 @@ async def _store_costs() -> dict[str, Any]:
     return out
 
 
-def run(out_dir: Path) -> None:
+Scenario = tuple[Topology, int, float, int]
+
+
+def _replicas(s: dict[str, Any]) -> int:
+    # Rows measured before the count was recorded: the cluster had one replica per master, Sentinel two.
+    return int(s.get("replicas_per_master", 2 if s["topology"] == "sentinel" else 1))
+
+
+def _key(s: dict[str, Any]) -> Scenario:
+    return (s["topology"], s["wait_replicas"], s["replica_lag_s"], _replicas(s))
+
+
+def run(out_dir: Path, only: Sequence[Scenario] | None = None) -> None:
+    """Every scenario (or only those of ``only``, which then replace their rows in the results already
+    written, the others kept as they were measured); each row notes the load average it ran under."""
     import os
 
+    previous = out_dir / "failover.json"
+    kept: list[dict[str, Any]] = []
+    if only is not None and previous.is_file():
+        kept = [s for s in json.loads(previous.read_text())["scenarios"] if _key(s) not in set(only)]
     results: dict[str, Any] = {
         "machine": machine(),
         "sessions": SESSIONS,
@@ -483,13 +514,48 @@ def run(out_dir: Path) -> None:
         "scenarios": [],
     }
     partial = out_dir / "failover.partial.json"
-    for kind, wait, lag in SCENARIOS:
-        print(f"failover: {kind}, WAIT {wait}, lag {lag} s", flush=True)
-        results["scenarios"].append(
-            asyncio.run(run_failover(kind, wait_replicas=wait, lag_s=lag, sessions=SESSIONS, rate=RATE))
+    measured: dict[Scenario, dict[str, Any]] = {}
+    for kind, wait, lag, replicas in only if only is not None else SCENARIOS:
+        print(f"failover: {kind} ({replicas} replicas), WAIT {wait}, lag {lag} s", flush=True)
+        load = os.getloadavg()[0]
+        row = asyncio.run(
+            run_failover(kind, wait_replicas=wait, lag_s=lag, replicas=replicas, sessions=SESSIONS, rate=RATE)
         )
+        measured[(kind, wait, lag, replicas)] = {**row, "load_average": round(load, 2)}
+        results["scenarios"] = [*kept, *measured.values()]
         partial.write_text(json.dumps(results, indent=2) + "\n")  # a later failure keeps what was measured
-    results["store_cost"] = asyncio.run(_store_costs())
+    order = {k: i for i, k in enumerate(SCENARIOS)}
+    results["scenarios"].sort(key=lambda s: order.get(_key(s), len(order)))
+    results["store_cost"] = (
+        json.loads(previous.read_text())["store_cost"] if kept else asyncio.run(_store_costs())
+    )
     results["load_average_at_end"] = os.getloadavg()[0]
     write(out_dir, "failover", results, _markdown(results))
     partial.unlink(missing_ok=True)
+
+
+def main() -> None:
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m bench.failover")
+    parser.add_argument(
+        "--scenario",
+        action="append",
+        metavar="TOPOLOGY:WAIT:LAG:REPLICAS",
+        help="run only this scenario (repeatable; e.g. cluster:1:0:2), replacing its row in the results",
+    )
+    parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results")
+    args = parser.parse_args()
+    only: list[Scenario] | None = None
+    if args.scenario:
+        only = []
+        for text in args.scenario:
+            kind, wait, lag, replicas = text.split(":")
+            if kind not in ("cluster", "sentinel"):
+                parser.error(f"topology {kind!r}: cluster or sentinel")
+            only.append((kind, int(wait), float(lag), int(replicas)))
+    run(args.out, only)
+
+
+if __name__ == "__main__":
+    main()

@@ -262,27 +262,36 @@ class _Servers:
 
 
 class RedisClusterServers(_Servers):
-    """A Redis Cluster of 3 masters and 3 replicas (``redis-cli --cluster create``) on free loopback ports."""
+    """A Redis Cluster of 3 masters with ``replicas`` replicas each (default 1; ``redis-cli --cluster create``)
+    on free loopback ports."""
 
     MASTERS = 3
 
-    def __init__(self, *, node_timeout_ms: int = 5000) -> None:
+    def __init__(self, *, node_timeout_ms: int = 5000, replicas: int = 1) -> None:
         super().__init__()
         self.node_timeout_ms = node_timeout_ms  # how long a node is unreachable before its replica takes over
+        self.replicas = replicas
 
     def server(self, port: int) -> RedisServer:
         """The node listening on ``port``."""
         return next(s for s in self.servers if s.port == port)
 
     def replica_of(self, port: int) -> int:
-        """The port of the replica of the master on ``port``."""
+        """The port of a replica of the master on ``port``."""
+        return self.replicas_of(port)[0]
+
+    def replicas_of(self, port: int) -> list[int]:
+        """The ports of the replicas of the master on ``port``."""
+        found = []
         for other in self.ports:
             if other != port:
                 with sync_client(other) as client:
                     role = client.execute_command("ROLE")
                 if role[0] == b"slave" and int(role[2]) == port:
-                    return other
-        raise RuntimeError(f"the master on port {port} has no replica")
+                    found.append(other)
+        if not found:
+            raise RuntimeError(f"the master on port {port} has no replica")
+        return found
 
     @property
     def nodes(self) -> list[str]:
@@ -316,13 +325,21 @@ class RedisClusterServers(_Servers):
     def start(self) -> None:
         args = ["--cluster-enabled", "yes", "--cluster-config-file", "nodes.conf",
                 "--cluster-node-timeout", str(self.node_timeout_ms)]  # fmt: skip
-        for _ in range(self.MASTERS * 2):
+        for _ in range(self.MASTERS * (1 + self.replicas)):
             self._start(lambda: RedisServer(free_cluster_port(), args=args))
         cli = shutil.which("redis-cli")
         if cli is None:
             raise RuntimeError("redis-cli is missing (it ships with redis-server)")
         result = subprocess.run(
-            [cli, "--cluster", "create", *self.nodes, "--cluster-replicas", "1", "--cluster-yes"],
+            [
+                cli,
+                "--cluster",
+                "create",
+                *self.nodes,
+                "--cluster-replicas",
+                str(self.replicas),
+                "--cluster-yes",
+            ],
             capture_output=True,
             text=True,
             timeout=TOPOLOGY_TIMEOUT_S * 2,
