@@ -1,5 +1,6 @@
 """deploy/k8s: every manifest parses, and its probes, ports, env, selectors and targets match the code and each
-other (there is no cluster here; `kubectl kustomize` runs when kubectl is installed)."""
+other, for both choices of Redis (the redis-sentinel and redis-external components); there is no cluster
+here; `kubectl kustomize` runs when kubectl is installed."""
 
 from __future__ import annotations
 
@@ -14,6 +15,8 @@ import yaml
 
 from services.gateway.auth import ApiKeyAuth
 from services.gateway.settings import GatewaySettings
+from services.logic.settings import LogicSettings
+from services.logic.store.topology import RedisTopology
 from tests.deploy.helpers import (
     GUARDAD_SERVICES,
     K8S,
@@ -39,6 +42,10 @@ API_VERSIONS = {
     "NetworkPolicy": "networking.k8s.io/v1",
 }
 SECRET_EXAMPLE = K8S / "secret-api-keys.example.yaml"
+# The choices of Redis: kustomize components under deploy/k8s, one named in kustomization.yaml's components.
+VARIANTS = ("redis-sentinel", "redis-external")
+REDIS_SECRET_EXAMPLE = K8S / "redis-external" / "secret-redis.example.yaml"
+CREDENTIALS_IN_URL = re.compile(r"://[^/@\s]*:[^/@\s]+@")
 SHIPPED_RULES = ROOT / "services" / "logic" / "rulesets" / "default.mln"
 DNS_LABEL = re.compile(r"[a-z0-9]([-a-z0-9]*[a-z0-9])?")
 
@@ -50,14 +57,50 @@ def kustomization() -> dict[str, Any]:
     return data
 
 
-@pytest.fixture(scope="module")
-def docs(kustomization: dict[str, Any]) -> list[dict[str, Any]]:
-    """The documents kustomize applies (the Secret example is applied by hand, see its header)."""
+def generated(kustomization: dict[str, Any], root: Path) -> list[dict[str, Any]]:
+    """The ConfigMaps a kustomization's configMapGenerator makes (unhashed names; env files and files)."""
     out: list[dict[str, Any]] = []
-    for resource in kustomization["resources"]:
-        with (K8S / resource).open(encoding="utf-8") as f:
-            out.extend(doc for doc in yaml.safe_load_all(f) if doc is not None)
+    for generator in kustomization.get("configMapGenerator", []):
+        data: dict[str, str] = {}
+        for env_file in generator.get("envs", []):
+            for line in (root / env_file).read_text(encoding="utf-8").splitlines():
+                if line.strip() and not line.lstrip().startswith("#"):
+                    key, _, value = line.partition("=")
+                    data[key.strip()] = value
+        for entry in generator.get("files", []):
+            key, _, source = entry.rpartition("=")
+            data[key or PurePosixPath(source).name] = (root / source).read_text(encoding="utf-8")
+        out.append(
+            {"apiVersion": "v1", "kind": "ConfigMap", "metadata": {"name": generator["name"]}, "data": data}
+        )
     return out
+
+
+def resources(kustomization: dict[str, Any], root: Path) -> list[dict[str, Any]]:
+    out: list[dict[str, Any]] = []
+    for resource in kustomization.get("resources", []):
+        with (root / resource).open(encoding="utf-8") as f:
+            out.extend(doc for doc in yaml.safe_load_all(f) if doc is not None)
+    return out + generated(kustomization, root)
+
+
+def build(variant: str) -> list[dict[str, Any]]:
+    """The documents kustomize applies with ``variant`` as the Redis component (the Secret examples are
+    applied by hand, see their headers)."""
+    top = load_yaml(K8S / "kustomization.yaml")
+    component = load_yaml(K8S / variant / "kustomization.yaml")
+    assert component["kind"] == "Component", variant
+    return resources(top, K8S) + resources(component, K8S / variant)
+
+
+@pytest.fixture(scope="module", params=VARIANTS)
+def variant(request: pytest.FixtureRequest) -> str:
+    return str(request.param)
+
+
+@pytest.fixture(scope="module")
+def docs(variant: str) -> list[dict[str, Any]]:
+    return build(variant)
 
 
 def by_kind(docs: list[dict[str, Any]], kind: str) -> dict[str, dict[str, Any]]:
@@ -68,12 +111,30 @@ def workloads(docs: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
     return {**by_kind(docs, "Deployment"), **by_kind(docs, "StatefulSet")}
 
 
-def env_of(container: dict[str, Any]) -> dict[str, str]:
+def env_of(container: dict[str, Any], docs: list[dict[str, Any]]) -> dict[str, str]:
+    """The container's literal environment: its envFrom ConfigMaps (from ``docs``), then its ``value`` items.
+    Items from a Secret are left out (their value is not in the manifests): see :func:`secret_refs`."""
+    configmaps = by_kind(docs, "ConfigMap")
     env: dict[str, str] = {}
+    for source in container.get("envFrom") or []:
+        assert set(source) == {"configMapRef"}, f"{container['name']}: envFrom {source} (only ConfigMaps)"
+        env.update(configmaps[source["configMapRef"]["name"]]["data"])
     for item in container.get("env") or []:
         assert "value" in item or "valueFrom" in item, item
-        env[item["name"]] = str(item.get("value", ""))
+        if "value" in item:
+            env[item["name"]] = str(item["value"])
+        else:
+            assert set(item["valueFrom"]) == {"secretKeyRef"}, item
     return env
+
+
+def secret_refs(container: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """Environment name -> its secretKeyRef (name, key, optional)."""
+    return {
+        item["name"]: item["valueFrom"]["secretKeyRef"]
+        for item in container.get("env") or []
+        if "secretKeyRef" in item.get("valueFrom", {})
+    }
 
 
 def matches(selector: dict[str, str], labels: dict[str, str]) -> bool:
@@ -92,20 +153,35 @@ def test_every_manifest_is_well_formed() -> None:
         assert isinstance(name, str) and DNS_LABEL.fullmatch(name), f"{where}: metadata.name {name!r}"
 
 
-def test_kustomization_lists_every_manifest_but_the_secret_example(kustomization: dict[str, Any]) -> None:
+def test_kustomization_lists_every_manifest_but_the_secret_examples(kustomization: dict[str, Any]) -> None:
     assert kustomization["apiVersion"] == "kustomize.config.k8s.io/v1beta1"
     assert kustomization["kind"] == "Kustomization"
     manifests = {p.name for p in K8S.glob("*.yaml")} - {"kustomization.yaml", SECRET_EXAMPLE.name}
     assert set(kustomization["resources"]) == manifests
+    # Exactly one choice of Redis, and every choice a component listing its own manifests.
+    (chosen,) = kustomization["components"]
+    assert chosen in VARIANTS
+    for variant in VARIANTS:
+        component = load_yaml(K8S / variant / "kustomization.yaml")
+        assert component["apiVersion"] == "kustomize.config.k8s.io/v1alpha1"
+        assert component["kind"] == "Component"
+        mine = {p.name for p in (K8S / variant).glob("*.yaml")} - {"kustomization.yaml"}
+        assert set(component.get("resources", [])) == {m for m in mine if not m.endswith(".example.yaml")}
     by_name = {doc["metadata"]["name"]: doc for _, doc in k8s_documents() if doc["kind"] == "Namespace"}
     assert kustomization["namespace"] in by_name
 
 
-def test_the_expected_objects(docs: list[dict[str, Any]]) -> None:
-    assert set(workloads(docs)) == {*GUARDAD_SERVICES, "redis"}
-    assert set(by_kind(docs, "Service")) == {*GUARDAD_SERVICES, "redis"}
+def test_the_expected_objects(docs: list[dict[str, Any]], variant: str) -> None:
+    redis = {"redis"} if variant == "redis-sentinel" else set()  # external: no Redis pod at all
+    assert set(workloads(docs)) == {*GUARDAD_SERVICES, *redis}
+    assert set(by_kind(docs, "StatefulSet")) == redis
+    assert set(by_kind(docs, "Service")) == {*GUARDAD_SERVICES, *redis}
     assert set(by_kind(docs, "HorizontalPodAutoscaler")) == {"gateway", "perception"}
-    assert set(by_kind(docs, "PodDisruptionBudget")) == {"gateway", "logic"}
+    assert set(by_kind(docs, "PodDisruptionBudget")) == {"gateway", "logic", *redis}
+    assert set(by_kind(docs, "ConfigMap")) == {"guardad-rules", "guardad-redis"} | (
+        {"redis-config"} if redis else set()
+    )
+    assert not by_kind(docs, "Secret"), "Secrets are created by hand (the examples), never applied"
 
 
 def _selected(selector: dict[str, Any], docs: list[dict[str, Any]]) -> set[str]:
@@ -127,10 +203,11 @@ def _container_ports(workload: dict[str, Any]) -> set[str]:
 
 
 def test_network_policies_let_only_gateways_reach_the_services_and_only_logic_and_gateways_redis(
-    docs: list[dict[str, Any]],
+    docs: list[dict[str, Any]], variant: str
 ) -> None:
     """Who may connect to each workload, from the policies that select it (a workload no policy selects is
-    open: only the gateway may be), on ports its containers name."""
+    open: only the gateway may be), on ports its containers name. The Redis pods also reach each other
+    (replication, the sentinels)."""
     policies = by_kind(docs, "NetworkPolicy")
     reachers: dict[str, dict[str, set[str]]] = {}  # workload -> port -> workloads allowed in
     for name, policy in policies.items():
@@ -156,7 +233,11 @@ def test_network_policies_let_only_gateways_reach_the_services_and_only_logic_an
     assert set(workloads(docs)) - set(reachers) == {"gateway"}, "only the gateway is open to all"
     for service in ("logic", "perception", "revision"):
         assert reachers[service] == {"grpc": {"gateway"}, "http": {"gateway", "prometheus"}}, service
-    assert reachers["redis"] == {"redis": {"logic", "gateway"}}
+    if variant == "redis-sentinel":
+        peers = {"logic", "gateway", "redis"}
+        assert reachers["redis"] == {"redis": peers, "sentinel": peers}
+    else:
+        assert "redis" not in reachers
 
 
 def test_rules_configmap_is_generated_from_the_shipped_rules(
@@ -170,7 +251,7 @@ def test_rules_configmap_is_generated_from_the_shipped_rules(
         f"deploy/k8s/{source} must be a copy of {SHIPPED_RULES.relative_to(ROOT)}: copy it again"
     )
     logic = workloads(docs)["logic"]["spec"]["template"]["spec"]
-    rules_path = PurePosixPath(env_of(logic["containers"][0])["GUARDAD_LOGIC_RULES_PATH"])
+    rules_path = PurePosixPath(env_of(logic["containers"][0], docs)["GUARDAD_LOGIC_RULES_PATH"])
     (volume,) = [v for v in logic["volumes"] if v.get("configMap", {}).get("name") == "guardad-rules"]
     (mount,) = [m for m in logic["containers"][0]["volumeMounts"] if m["name"] == volume["name"]]
     assert PurePosixPath(mount["mountPath"]) == rules_path.parent
@@ -189,9 +270,10 @@ def test_guardad_deployment(docs: list[dict[str, Any]], name: str, monkeypatch: 
     (container,) = pod["containers"]
     assert container["image"].split(":")[0] == "guardad"
     assert container["args"] == ["serve", name]
-    env = env_of(container)
+    env = env_of(container, docs)
 
-    unknown = {k for k in env if k.startswith("GUARDAD_")} - known_env(name)
+    named = {*env, *secret_refs(container)}
+    unknown = {k for k in named if k.startswith("GUARDAD_")} - known_env(name)
     assert not unknown, f"{name}: not settings of this service: {sorted(unknown)}"
     validate_env(name, env, monkeypatch)
 
@@ -224,7 +306,7 @@ def test_guardad_deployment(docs: list[dict[str, Any]], name: str, monkeypatch: 
 def test_gateway_is_wired_to_the_services(docs: list[dict[str, Any]]) -> None:
     services = by_kind(docs, "Service")
     (container,) = workloads(docs)["gateway"]["spec"]["template"]["spec"]["containers"]
-    env = env_of(container)
+    env = env_of(container, docs)
     for var, target in TARGET_ENV.items():
         # dns:/// and a headless Service: the round_robin client sees every replica, not one ClusterIP.
         assert env[var].startswith("dns:///"), f"{var}: {env[var]!r} is not a dns:/// target"
@@ -237,14 +319,117 @@ def test_gateway_is_wired_to_the_services(docs: list[dict[str, Any]]) -> None:
     assert "GUARDAD_GATEWAY_AUTH_DISABLED" not in env
 
 
-def test_logic_uses_the_redis_service(docs: list[dict[str, Any]]) -> None:
-    (container,) = workloads(docs)["logic"]["spec"]["template"]["spec"]["containers"]
-    env = env_of(container)
-    assert env["GUARDAD_LOGIC_STORE"] == "redis"
-    match = re.fullmatch(r"redis://([^:/]+):(\d+)/\d+", env["GUARDAD_LOGIC_REDIS_URL"])
-    assert match
-    (port,) = by_kind(docs, "Service")[match.group(1)]["spec"]["ports"]
-    assert port["port"] == int(match.group(2))
+def _redis_topology(env: dict[str, str], monkeypatch: pytest.MonkeyPatch) -> RedisTopology:
+    validate_env("logic", env, monkeypatch)
+    return LogicSettings().redis_topology
+
+
+def test_gateway_and_logic_use_the_chosen_redis(
+    docs: list[dict[str, Any]], variant: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Logic (session windows) and the gateway (the inspector's history) read the same Redis topology, the
+    variant's endpoints, from the generated ConfigMap; credentials only from the hand-made Secret."""
+    containers = {
+        n: workloads(docs)[n]["spec"]["template"]["spec"]["containers"][0] for n in ("logic", "gateway")
+    }
+    envs = {n: env_of(c, docs) for n, c in containers.items()}
+    assert envs["logic"]["GUARDAD_LOGIC_STORE"] == "redis"
+    assert envs["gateway"]["GUARDAD_GATEWAY_HISTORY_STORE"] == "redis"
+    # No Redis of its own for the history: it follows GUARDAD_LOGIC_REDIS_MODE and its endpoints.
+    assert "GUARDAD_GATEWAY_HISTORY_REDIS_URL" not in envs["gateway"]
+    redis_env = {
+        n: {k: v for k, v in e.items() if k.startswith("GUARDAD_LOGIC_REDIS_")} for n, e in envs.items()
+    }
+    assert redis_env["logic"] == redis_env["gateway"] and redis_env["logic"]
+    example = load_yaml(REDIS_SECRET_EXAMPLE)
+    for name, container in containers.items():
+        refs = secret_refs(container)
+        assert set(refs) == {"GUARDAD_LOGIC_REDIS_URL", "GUARDAD_LOGIC_REDIS_SENTINEL_PASSWORD"}, name
+        for ref in refs.values():
+            assert ref["name"] == example["metadata"]["name"] and ref["optional"] is True, (name, ref)
+        assert refs["GUARDAD_LOGIC_REDIS_URL"]["key"] in example["stringData"]
+    topology = _redis_topology(redis_env["logic"], monkeypatch)
+    if variant == "redis-external":
+        assert topology.mode in ("cluster", "sentinel")
+        assert topology.cluster_nodes or topology.sentinels
+        return
+    # In the cluster: every pod's sentinel, by its name under the StatefulSet's headless Service.
+    (statefulset,) = by_kind(docs, "StatefulSet").values()
+    spec = statefulset["spec"]
+    service = by_kind(docs, "Service")[spec["serviceName"]]["spec"]
+    assert service["clusterIP"] == "None"
+    (port,) = [p["port"] for p in service["ports"] if p["name"] == "sentinel"]
+    assert topology.mode == "sentinel"
+    name = statefulset["metadata"]["name"]
+    assert list(topology.sentinels) == [
+        f"{name}-{i}.{spec['serviceName']}:{port}" for i in range(spec["replicas"])
+    ]
+    # The start scripts' view of the same StatefulSet (both containers alike).
+    pod_env = [env_of(c, docs) for c in spec["template"]["spec"]["containers"]]
+    assert all(e == pod_env[0] for e in pod_env)
+    assert pod_env[0] == {
+        "STATEFULSET": name,
+        "HEADLESS_SERVICE": spec["serviceName"],
+        "REPLICAS": str(spec["replicas"]),
+        "SERVICE": topology.sentinel_service,
+    }
+
+
+def test_no_secret_inline(docs: list[dict[str, Any]]) -> None:
+    """No password or credential URL in any manifest's environment or ConfigMap: they come from Secrets."""
+    for name, workload in workloads(docs).items():
+        for container in workload["spec"]["template"]["spec"]["containers"]:
+            for key, value in env_of(container, docs).items():
+                assert not CREDENTIALS_IN_URL.search(value), f"{name}: {key} holds credentials"
+                assert not re.search(r"PASSWORD|TOKEN|SECRET", key) or not value, f"{name}: {key} is inline"
+    for name, configmap in by_kind(docs, "ConfigMap").items():
+        for key, value in configmap["data"].items():
+            assert not CREDENTIALS_IN_URL.search(value), f"ConfigMap {name}: {key} holds credentials"
+            assert not re.search(r"requirepass|masterauth|auth-pass", value), f"ConfigMap {name}: {key}"
+
+
+def test_in_cluster_redis_survives_a_pod_or_node_loss() -> None:
+    """The StatefulSet variant: an odd number of pods, one per node, a disruption budget that keeps the
+    sentinels' quorum, data on claims, and the probes, mounts and files its start scripts use."""
+    docs = build("redis-sentinel")
+    (statefulset,) = by_kind(docs, "StatefulSet").values()
+    spec = statefulset["spec"]
+    pod = spec["template"]["spec"]
+    labels = spec["template"]["metadata"]["labels"]
+    assert spec["replicas"] >= 3 and spec["replicas"] % 2 == 1
+    (anti,) = pod["affinity"]["podAntiAffinity"]["requiredDuringSchedulingIgnoredDuringExecution"]
+    assert anti["topologyKey"] == "kubernetes.io/hostname" and matches(
+        anti["labelSelector"]["matchLabels"], labels
+    )
+    assert by_kind(docs, "Service")[spec["serviceName"]]["spec"]["publishNotReadyAddresses"] is True
+    files = by_kind(docs, "ConfigMap")["redis-config"]["data"]
+    quorum = int(re.search(r"sentinel monitor \$SERVICE \$master 6379 (\d+)", files["start-sentinel.sh"])[1])
+    assert spec["replicas"] // 2 + 1 == quorum
+    pdb = by_kind(docs, "PodDisruptionBudget")["redis"]["spec"]
+    assert matches(pdb["selector"]["matchLabels"], labels) and pdb["minAvailable"] >= quorum
+    (claim,) = spec["volumeClaimTemplates"]
+    assert claim["spec"]["resources"]["requests"]["storage"]
+    conf = dict(
+        line.split(None, 1) for line in files["redis.conf"].splitlines() if line and not line.startswith("#")
+    )
+    assert conf["appendonly"] == "yes"
+    volumes = {v["name"]: v for v in pod["volumes"]}
+    assert volumes["config"]["configMap"]["name"] == "redis-config"
+    for container in pod["containers"]:
+        assert container["securityContext"]["readOnlyRootFilesystem"] is True
+        mounts = {m["name"]: m["mountPath"] for m in container["volumeMounts"]}
+        script = PurePosixPath(container["command"][-1])
+        assert script.parent == PurePosixPath(mounts["config"]) and script.name in files, container["name"]
+        assert "readinessProbe" in container and "livenessProbe" in container, container["name"]
+        for probe in ("readinessProbe", "livenessProbe"):
+            port = container[probe].get("tcpSocket", {}).get("port")
+            assert port is None or port in {p["name"] for p in container["ports"]}
+    mounts = {c["name"]: {m["name"]: m["mountPath"] for m in c["volumeMounts"]} for c in pod["containers"]}
+    assert mounts["redis"]["data"] == conf["dir"] and claim["metadata"]["name"] == "data"
+    assert "emptyDir" in volumes["sentinel"] and mounts["sentinel"]["sentinel"] == "/sentinel"
+    assert "/sentinel/sentinel.conf" in files["start-sentinel.sh"]
+    for script in ("start-redis.sh", "start-sentinel.sh"):
+        assert ". /etc/redis/find-master.sh" in files[script] and mounts["redis"]["config"] == "/etc/redis"
 
 
 def test_services_select_existing_pods_and_ports(docs: list[dict[str, Any]]) -> None:
@@ -286,20 +471,12 @@ def test_hpas_and_pdbs_target_existing_deployments(docs: list[dict[str, Any]]) -
         assert pdb["spec"]["minAvailable"] < replicas, f"{name}: the PDB would block every eviction"
 
 
-def test_redis_has_no_persistence(docs: list[dict[str, Any]]) -> None:
-    redis = workloads(docs)["redis"]["spec"]["template"]["spec"]
-    (container,) = redis["containers"]
-    args = [str(a) for a in container.get("args", [])]
-    assert args[args.index("--save") + 1] == "" and args[args.index("--appendonly") + 1] == "no"
-    assert all("persistentVolumeClaim" not in v for v in redis.get("volumes", []))
-
-
 def test_api_key_secret_template(docs: list[dict[str, Any]], tmp_path: Path) -> None:
     secret = load_yaml(SECRET_EXAMPLE)
     assert secret["kind"] == "Secret" and secret["apiVersion"] == "v1"
     pod = workloads(docs)["gateway"]["spec"]["template"]["spec"]
     (container,) = pod["containers"]
-    keys_file = PurePosixPath(env_of(container)["GUARDAD_GATEWAY_API_KEYS_FILE"])
+    keys_file = PurePosixPath(env_of(container, docs)["GUARDAD_GATEWAY_API_KEYS_FILE"])
     (volume,) = [v for v in pod["volumes"] if "secret" in v]
     assert volume["secret"]["secretName"] == secret["metadata"]["name"]
     (mount,) = [m for m in container["volumeMounts"] if m["name"] == volume["name"]]
@@ -312,19 +489,42 @@ def test_api_key_secret_template(docs: list[dict[str, Any]], tmp_path: Path) -> 
     assert auth.tenant("Bearer REPLACE_WITH_A_LONG_RANDOM_KEY") == "tenant-a"
 
 
-def test_kubectl_kustomize_builds() -> None:
+def _kustomize(variant: str, tmp_path: Path) -> list[dict[str, Any]]:
+    """``kubectl kustomize`` of deploy/k8s with ``variant`` chosen (a copy with its components line changed)."""
     kubectl = shutil.which("kubectl")
     if kubectl is None:
         pytest.skip("kubectl is not installed; the manifests are checked above")
-    result = subprocess.run([kubectl, "kustomize", str(K8S)], capture_output=True, text=True)
+    root = tmp_path / "k8s"
+    shutil.copytree(K8S, root)
+    kustomization = load_yaml(root / "kustomization.yaml")
+    kustomization["components"] = [variant]
+    (root / "kustomization.yaml").write_text(yaml.safe_dump(kustomization), encoding="utf-8")
+    result = subprocess.run([kubectl, "kustomize", str(root)], capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
-    built = [d for d in yaml.safe_load_all(result.stdout) if d]
-    (configmap,) = [d for d in built if d["kind"] == "ConfigMap"]
-    assert configmap["metadata"]["name"].startswith("guardad-rules-")
-    assert configmap["data"]["default.mln"] == SHIPPED_RULES.read_text(encoding="utf-8")
-    logic = next(d for d in built if d["kind"] == "Deployment" and d["metadata"]["name"] == "logic")
-    names = {v.get("configMap", {}).get("name") for v in logic["spec"]["template"]["spec"]["volumes"]}
-    assert configmap["metadata"]["name"] in names, "the generated name must reach the logic Deployment"
+    return [d for d in yaml.safe_load_all(result.stdout) if d]
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_kubectl_kustomize_builds(variant: str, tmp_path: Path) -> None:
+    built = _kustomize(variant, tmp_path)
+    # What kustomize builds is what the tests above check (generated names get a content hash).
+    configmaps = {d["metadata"]["name"].rsplit("-", 1)[0]: d for d in built if d["kind"] == "ConfigMap"}
+    expected = build(variant)
+    assert {(d["kind"], d["metadata"]["name"]) for d in built if d["kind"] != "ConfigMap"} == {
+        (d["kind"], d["metadata"]["name"]) for d in expected if d["kind"] != "ConfigMap"
+    }
+    assert {k: v["data"] for k, v in configmaps.items()} == {
+        d["metadata"]["name"]: d["data"] for d in by_kind(expected, "ConfigMap").values()
+    }
+    assert configmaps["guardad-rules"]["data"]["default.mln"] == SHIPPED_RULES.read_text(encoding="utf-8")
+    deployments = {d["metadata"]["name"]: d for d in built if d["kind"] == "Deployment"}
+    logic = deployments["logic"]["spec"]["template"]["spec"]
+    names = {v.get("configMap", {}).get("name") for v in logic["volumes"]}
+    assert configmaps["guardad-rules"]["metadata"]["name"] in names, "the generated name must reach logic"
+    for name in ("logic", "gateway"):
+        (container,) = deployments[name]["spec"]["template"]["spec"]["containers"]
+        refs = [s["configMapRef"]["name"] for s in container["envFrom"]]
+        assert refs == [configmaps["guardad-redis"]["metadata"]["name"]], f"{name}: {refs}"
     for doc in built:
         if doc["kind"] != "Namespace":
             assert doc["metadata"]["namespace"] == "guardad"
