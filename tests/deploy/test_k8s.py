@@ -403,7 +403,9 @@ def test_in_cluster_redis_survives_a_pod_or_node_loss() -> None:
     )
     assert by_kind(docs, "Service")[spec["serviceName"]]["spec"]["publishNotReadyAddresses"] is True
     files = by_kind(docs, "ConfigMap")["redis-config"]["data"]
-    quorum = int(re.search(r"sentinel monitor \$SERVICE \$master 6379 (\d+)", files["start-sentinel.sh"])[1])
+    monitor = re.search(r"sentinel monitor \$SERVICE \$master 6379 (\d+)", files["start-sentinel.sh"])
+    assert monitor, "start-sentinel.sh does not monitor the master"
+    quorum = int(monitor[1])
     assert spec["replicas"] // 2 + 1 == quorum
     pdb = by_kind(docs, "PodDisruptionBudget")["redis"]["spec"]
     assert matches(pdb["selector"]["matchLabels"], labels) and pdb["minAvailable"] >= quorum
@@ -424,12 +426,16 @@ def test_in_cluster_redis_survives_a_pod_or_node_loss() -> None:
         for probe in ("readinessProbe", "livenessProbe"):
             port = container[probe].get("tcpSocket", {}).get("port")
             assert port is None or port in {p["name"] for p in container["ports"]}
+            command = container[probe].get("exec", {}).get("command", [])
+            if command[:1] == ["sh"]:  # a script of the ConfigMap
+                probed = PurePosixPath(command[1])
+                assert probed.parent == PurePosixPath(mounts["config"]) and probed.name in files, command
     mounts = {c["name"]: {m["name"]: m["mountPath"] for m in c["volumeMounts"]} for c in pod["containers"]}
     assert mounts["redis"]["data"] == conf["dir"] and claim["metadata"]["name"] == "data"
     assert "emptyDir" in volumes["sentinel"] and mounts["sentinel"]["sentinel"] == "/sentinel"
     assert "/sentinel/sentinel.conf" in files["start-sentinel.sh"]
-    for script in ("start-redis.sh", "start-sentinel.sh"):
-        assert ". /etc/redis/find-master.sh" in files[script] and mounts["redis"]["config"] == "/etc/redis"
+    for start in ("start-redis.sh", "start-sentinel.sh"):
+        assert ". /etc/redis/find-master.sh" in files[start] and mounts["redis"]["config"] == "/etc/redis"
 
 
 def test_services_select_existing_pods_and_ports(docs: list[dict[str, Any]]) -> None:

@@ -18,5 +18,6 @@ configMapGenerator:
     files:
       - redis.conf
       - find-master.sh
+      - ready.sh
       - start-redis.sh
       - start-sentinel.sh

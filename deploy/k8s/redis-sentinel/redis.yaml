@@ -58,7 +58,7 @@ spec:
               containerPort: 6379
           readinessProbe:
             exec:
-              command: ["redis-cli", "ping"]
+              command: ["sh", "/etc/redis/ready.sh"]
             periodSeconds: 5
             timeoutSeconds: 2
           livenessProbe:
