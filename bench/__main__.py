@@ -1,4 +1,6 @@
-"""``make bench``: run every benchmark part and write results under bench/results (or the given folder)."""
+"""``make bench``: run every benchmark part and write results under bench/results (or the given folder).
+
+Parts in ``BY_NAME_ONLY`` take too long for ``make bench`` and run when named: ``python -m bench scaleout``."""
 
 from __future__ import annotations
 
@@ -9,11 +11,17 @@ import sys
 from pathlib import Path
 
 PARTS = ["logic", "state", "perception", "revision", "gateway", "tls", "failover", "tracing"]
+BY_NAME_ONLY = ["scaleout"]  # 1, 2 and 4 gateway processes on standalone Redis and a Cluster: ~10 minutes
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(prog="python -m bench")
-    parser.add_argument("parts", nargs="*", default=PARTS, help=f"parts to run (default: {' '.join(PARTS)})")
+    parser.add_argument(
+        "parts",
+        nargs="*",
+        default=PARTS,
+        help=f"parts to run (default: {' '.join(PARTS)}; also by name: {' '.join(BY_NAME_ONLY)})",
+    )
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results")
     args = parser.parse_args()
     # Parts pin this process to one core for their timings; each part starts from the original affinity
