@@ -34,6 +34,9 @@ NOT_REPLAYED = frozenset(
     {b"HELLO", b"CLIENT", b"AUTH", b"SELECT", b"INFO", b"CONFIG", b"PING", b"QUIT", b"RESET"}
     | {b"SUBSCRIBE", b"PSUBSCRIBE", b"SSUBSCRIBE", b"UNSUBSCRIBE", b"PUNSUBSCRIBE", b"SUNSUBSCRIBE"}
 )
+# Counted by commandstats but not the workload's: the snapshots' own calls, a connection's handshake, the
+# ECHO that redis-cli --pipe ends with.
+_NOT_WORK = frozenset({"info", "role", "hello", "auth", "select", "echo"})
 # A MONITOR line: +<time> [<db> <client address, or "lua" for a script's command>] "arg" "arg" ...
 _LINE = re.compile(rb"^\+(?P<time>\d+\.\d+) \[\d+ (?P<source>[^\]]+)\] (?P<args>.*)$")
 _ESCAPES = {b"n": b"\n", b"r": b"\r", b"t": b"\t", b"a": b"\a", b"b": b"\b", b"\\": b"\\", b'"': b'"'}
@@ -57,11 +60,11 @@ def snapshot(port: int) -> NodeSnapshot:
 
 
 def delta(before: NodeSnapshot, after: NodeSnapshot) -> dict[str, Any]:
-    """What the node did between the snapshots (the stats calls themselves left out)."""
+    """What the node did between the snapshots (the stats calls and connection set-up left out)."""
     calls = {
         name: n - before.calls.get(name, 0)
         for name, n in after.calls.items()
-        if n > before.calls.get(name, 0) and name not in ("info", "role")
+        if n > before.calls.get(name, 0) and name not in _NOT_WORK and not name.startswith("client|")
     }
     return {
         "port": after.port,
