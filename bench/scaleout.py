@@ -362,6 +362,21 @@ def _markdown(r: dict[str, Any]) -> str:
             f"- {n} process(es): {e['ratio']:.3f} of standalone (paired {e['paired_ratio']:.3f}) — {verdict}; "
             f"gateway CPU per decision {e['cpu_ratio']:.2f}× standalone's"
         )
+    redis_us = {
+        topology: statistics.median(
+            t[f"{topology}/{n}"]["master_cpu_us"] + t[f"{topology}/{n}"]["replica_cpu_us"]
+            for n in r["processes"]
+        )
+        for topology in TOPOLOGIES
+    }
+    lines += [
+        "",
+        f"On this machine the Redis nodes run on the gateway's cores: the cluster's {r['cluster']['nodes']} nodes "
+        f"(the replicas apply every write again) used {redis_us['cluster']:.0f} µs of CPU per decision against "
+        f"the standalone node's {redis_us['standalone']:.0f} (medians over the process counts), core time the "
+        "gateway and the driver did not get. Where Redis has machines of its own that cost leaves the "
+        "gateway's cores; how much of the gap it explains, this machine cannot separate.",
+    ]
     lines += ["", "## One node's ceiling", ""]
     lines.append(
         f"A 1-process gateway on a fresh standalone node under `MONITOR` for {c['captured_decisions']} decisions "
