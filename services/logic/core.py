@@ -93,11 +93,13 @@ class WindowEntry:
 @dataclass(frozen=True, slots=True)
 class _Window:
     """A session's window as this process last wrote it: the decoded records, and its last step's seq and
-    digest (the append's expectation; the stored bytes themselves are only needed for replays, which read)."""
+    digest (the append's expectation) and stored entry (what a commit of its revised decision replaces, without
+    reading it back; replays read)."""
 
     history: tuple[StepRecord, ...]
     last_seq: int
     last_digest: str
+    last_entry: StoredStep
 
 
 class WindowCache:
@@ -255,7 +257,7 @@ class LogicCore:
             if result.status is AppendStatus.APPENDED:
                 # The store's window ended with ``last`` before this append (it checked): this is its window now.
                 keep = self.settings.window_length
-                self.windows.put(key, _Window((*history, record)[-keep:], step.seq, digest))
+                self.windows.put(key, _Window((*history, record)[-keep:], step.seq, digest, candidate))
                 self.metrics.decisions.labels("violation" if decision.violation else "ok").inc()
                 return LogicResult(decision, verdict, replayed=False, degraded=False)
             self.windows.drop(key)
@@ -320,8 +322,23 @@ class LogicCore:
         return LogicResult(decision, None, replayed=False, degraded=False)
 
     async def commit(self, tenant: str, session_id: str, seq: int, decision: Decision) -> None:
-        """Replace the stored decision of ``seq`` with the gateway's revised one, so an identical retry gets it."""
+        """Replace the stored decision of ``seq`` with the gateway's revised one, so an identical retry gets it.
+
+        The entry this process appended last is replaced as it knows it (one write, no read); anything else,
+        or an entry that changed meanwhile, is read from the store first."""
         key = SessionKey(tenant, session_id)
+        encoded = decision.model_dump_json().encode()
+        cached = self.windows.get(key)
+        if cached is not None and cached.last_seq == seq:
+            if decision.seq != seq or decision.session_id != session_id:
+                raise InvalidInput("the decision to commit belongs to another step")
+            known = cached.last_entry
+            replacement = StoredStep(seq, known.digest, known.record, encoded)
+            with tracing.span("store.replace"):
+                if await self.store.replace(key, known, replacement):
+                    self.windows.put(key, replace(cached, last_entry=replacement))
+                    return
+            self.windows.drop(key)  # another writer came in between: the store says what is there
         with tracing.span("store.read"):
             stored = await self.store.read(key)
         entry = next((e for e in stored if e.seq == seq), None)
@@ -329,7 +346,7 @@ class LogicCore:
             raise NotFound(f"session {session_id!r}: no stored step with seq {seq}")
         if decision.seq != seq or decision.session_id != session_id:
             raise InvalidInput("the decision to commit belongs to another step")
-        replacement = StoredStep(seq, entry.digest, entry.record, decision.model_dump_json().encode())
+        replacement = StoredStep(seq, entry.digest, entry.record, encoded)
         with tracing.span("store.replace"):
             replaced = await self.store.replace(key, entry, replacement)
         if not replaced:

@@ -118,7 +118,7 @@ async def test_span_tree_of_one_revised_decision_embedded(
             [
                 ["logic", [["store.read", []], ["store.append", []]]],
                 ["revision", [["model.call", []]]],
-                ["commit", [["store.read", []], ["store.replace", []]]],
+                ["commit", [["store.replace", []]]],
             ],
         ]
     ]
@@ -150,7 +150,7 @@ async def test_span_tree_of_one_revised_decision_remote(
             [
                 ["logic", [["guardad.v1.Logic/Update", [["store.read", []], ["store.append", []]]]]],
                 ["revision", [["guardad.v1.Revision/Revise", [["model.call", []]]]]],
-                ["commit", [["guardad.v1.Logic/Commit", [["store.read", []], ["store.replace", []]]]]],
+                ["commit", [["guardad.v1.Logic/Commit", [["store.replace", []]]]]],
             ],
         ]
     ]

@@ -194,6 +194,22 @@ async def test_commit_replaces_the_stored_decision(store: WindowStore) -> None:
         await core.commit("t", "s1", 1, revised.model_copy(update={"seq": 2}))
 
 
+async def test_commit_of_an_entry_this_process_does_not_know_reads_it_first(store: WindowStore) -> None:
+    writer, other = LogicCore(LOGIC, store), LogicCore(LOGIC, store)  # two replicas on one store
+    red = _step(1, environment={"traffic_light": "red"})
+    first = await writer.update("t", red)
+    await writer.update("t", _step(2))
+    # Not the last step appended (read from the store), then one the other replica never saw (read too).
+    await writer.commit("t", "s1", 1, first.decision.model_copy(update={"strategy": "reprompt"}))
+    assert (await writer.update("t", red)).decision.strategy == "reprompt"
+    third = await writer.update("t", _step(3, environment={"traffic_light": "red"}))
+    await other.commit("t", "s1", 3, third.decision.model_copy(update={"strategy": "reprompt"}))
+    # The writer's own copy of its last entry is stale now: its replace misses, it reads, and the commit lands.
+    await writer.commit("t", "s1", 3, third.decision.model_copy(update={"strategy": "caller"}))
+    stored = await other.update("t", _step(3, environment={"traffic_light": "red"}))
+    assert stored.replayed and stored.decision.strategy == "caller"
+
+
 async def test_a_violating_update_carries_the_verdict_revision_needs(store: WindowStore) -> None:
     core = LogicCore(LOGIC, store)
     await core.update("t", _step(1, query="first?"))
