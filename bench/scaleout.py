@@ -41,7 +41,7 @@ from pathlib import Path
 from typing import Any
 
 from bench.common import machine, write
-from bench.gateway import CONCURRENCY, _run_driver, _Server
+from bench.gateway import CONCURRENCY, _cpus, _run_driver, _Server
 from bench.redis_node import Monitor, delta, replay, replayable, snapshot
 from tests.redis_server import HOST, RedisClusterServers, RedisServer
 
@@ -450,17 +450,101 @@ def _markdown(r: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def measure_pinned(*, rounds: int = ROUNDS, sat_s: float = SATURATION_S) -> dict[str, Any] | None:
+    """The target's comparison with the gateway's core its own: one gateway process pinned to the first core,
+    the driver and every Redis node to the second (so the cluster's extra nodes do not take the gateway's
+    CPU, as where Redis has machines of its own); standalone and cluster interleaved over ``rounds``.
+    None on a machine with fewer than two cores."""
+    server_cpus, other_cpus = _cpus()
+    if server_cpus is None or other_cpus is None:
+        return None
+    out: dict[str, Any] = {"load_average_at_start": list(os.getloadavg()), "runs": []}
+    with RedisServer() as standalone, RedisClusterServers() as cluster, ExitStack() as servers:
+        for node in (standalone, *cluster.servers):
+            os.sched_setaffinity(node.pid, other_cpus)
+        nodes = {"standalone": [standalone.port], "cluster": cluster.ports}
+        urls = {"standalone": standalone.url, "cluster": f"redis://{HOST}:{cluster.ports[0]}/0"}
+        gateways: dict[str, _Server] = {}
+        for topology in TOPOLOGIES:
+            server = _Server(
+                "--workers", "1", "--redis-url", urls[topology], "--prefix", PREFIX,
+                cpus=server_cpus, log=LOG, env=_env(topology, cluster),
+            )  # fmt: skip
+            servers.callback(server.stop)
+            _run_driver(server, other_cpus, transport="rest", duration_s=WARMUP_S, tag=f"pw{topology[0]}")
+            gateways[topology] = server
+        for r in range(rounds):
+            for topology in TOPOLOGIES if r % 2 == 0 else tuple(reversed(TOPOLOGIES)):
+                print(f"scaleout: pinned, round {r + 1}/{rounds}, {topology}", flush=True)
+                before = [snapshot(port) for port in nodes[topology]]
+                driven = _run_driver(
+                    gateways[topology],
+                    other_cpus,
+                    transport="rest",
+                    duration_s=sat_s,
+                    tag=f"p{topology[0]}{r}",
+                )
+                after = [snapshot(port) for port in nodes[topology]]
+                run = {"driver": driven, "nodes": [delta(b, a) for b, a in zip(before, after, strict=True)]}
+                out["runs"].append(run | {"topology": topology, "round": r})
+    out["load_average_at_end"] = list(os.getloadavg())
+    per = {t: [_per_decision(x) for x in out["runs"] if x["topology"] == t] for t in TOPOLOGIES}
+    paired = [
+        c["decisions_per_s"] / s_["decisions_per_s"]
+        for s_, c in zip(per["standalone"], per["cluster"], strict=True)
+    ]
+    out["summary"] = {
+        t: {
+            "decisions_per_s": _median([x["decisions_per_s"] for x in per[t]], 1),
+            "gateway_cpu_ms": _median([x["gateway_cpu_ms"] for x in per[t]]),
+        }
+        for t in TOPOLOGIES
+    } | {"paired_ratio": _median(paired)}
+    return out
+
+
+def _pinned_markdown(p: dict[str, Any] | None) -> str:
+    if p is None:
+        return ""
+    s = p["summary"]
+    ratio = s["paired_ratio"]
+    verdict = "met" if ratio >= 0.85 else "**missed**"
+    load = f"load average {p['load_average_at_start'][0]:.2f} at the start, {p['load_average_at_end'][0]:.2f} at the end"
+    return (
+        "\n## The gateway's core its own\n\n"
+        "One gateway process pinned to the first core; the driver and every Redis node (1, or the cluster's 6) "
+        f"pinned to the second, so the cluster's extra nodes do not take the gateway's CPU, as where Redis runs on "
+        f"machines of its own ({len(p['runs']) // 2} rounds, standalone and cluster interleaved; {load}).\n\n"
+        "| Redis | decisions/s (median) | gateway CPU ms per decision |\n|---|---|---|\n"
+        f"| standalone | {s['standalone']['decisions_per_s']} | {s['standalone']['gateway_cpu_ms']} |\n"
+        f"| cluster | {s['cluster']['decisions_per_s']} | {s['cluster']['gateway_cpu_ms']} |\n\n"
+        f"Target (issue #17), measured this way: the cluster at {ratio} of standalone's decisions/s (paired per "
+        f"round) — {verdict}.\n"
+    )
+
+
 def render(out_dir: Path) -> str:
     """The markdown again from ``scaleout.json`` (after a change to the text, without measuring again)."""
     results = json.loads((out_dir / "scaleout.json").read_text())
-    markdown = _markdown(results)
+    markdown = _markdown(results) + _pinned_markdown(results.get("pinned"))
     (out_dir / "scaleout.md").write_text(markdown)
     return markdown
 
 
 def run(out_dir: Path, *, quick: bool = False) -> dict[str, Any]:
     results = measure(quick=quick, rounds=1 if quick else ROUNDS)
-    write(out_dir, "scaleout", results, _markdown(results))
+    results["pinned"] = measure_pinned(
+        rounds=1 if quick else ROUNDS, sat_s=SATURATION_S * (0.5 if quick else 1)
+    )
+    write(out_dir, "scaleout", results, _markdown(results) + _pinned_markdown(results["pinned"]))
+    return results
+
+
+def run_pinned(out_dir: Path) -> dict[str, Any]:
+    """Only the pinned comparison, into the results already written (the rest kept as measured)."""
+    results: dict[str, Any] = json.loads((out_dir / "scaleout.json").read_text())
+    results["pinned"] = measure_pinned()
+    write(out_dir, "scaleout", results, _markdown(results) + _pinned_markdown(results["pinned"]))
     return results
 
 
@@ -469,8 +553,16 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results")
     parser.add_argument("--quick", action="store_true", help="one round, half the durations (a smoke run)")
     parser.add_argument("--render", action="store_true", help="rewrite scaleout.md from scaleout.json")
+    parser.add_argument("--pinned", action="store_true", help="measure only the pinned 1-process comparison")
     args = parser.parse_args(argv)
-    print(render(args.out) if args.render else _markdown(run(args.out, quick=args.quick)))
+    if args.render:
+        print(render(args.out))
+    elif args.pinned:
+        results = run_pinned(args.out)
+        print(_markdown(results) + _pinned_markdown(results["pinned"]))
+    else:
+        results = run(args.out, quick=args.quick)
+        print(_markdown(results) + _pinned_markdown(results["pinned"]))
     return 0
 
 

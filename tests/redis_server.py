@@ -122,6 +122,13 @@ class RedisServer:
         return f"redis://{HOST}:{self.port}/0"
 
     @property
+    def pid(self) -> int:
+        """The server process's id (to pin it to cores, say)."""
+        if self._proc is None:
+            raise RuntimeError("the server is not running")
+        return self._proc.pid
+
+    @property
     def running(self) -> bool:
         return self._proc is not None and self._proc.poll() is None
 
