@@ -39,8 +39,9 @@ from redis.exceptions import NoScriptError
 from services.core.domain import Decision, Entity, Step
 from services.core.errors import InvalidInput, NotReady
 from services.logic.store.base import SessionKey
-from services.logic.store.redis import REDIS_UNAVAILABLE
+from services.logic.store.redis import REDIS_UNAVAILABLE, pipelined_client
 from services.logic.store.resp import LuaScript, PipelinedRedis, ScriptCall
+from services.logic.store.resp_cluster import PipelinedCluster
 from services.logic.store.topology import RedisClient, RedisTopology, connect_redis
 from services.perception.scene import ObservedLight
 
@@ -393,7 +394,7 @@ class RedisDecisionHistory(DecisionHistory):
         limits: HistoryLimits | None = None,
         *,
         prefix: str = "guardad:",
-        fast: PipelinedRedis | None = None,
+        fast: PipelinedRedis | PipelinedCluster | None = None,
     ) -> None:
         super().__init__(limits or HistoryLimits())
         if "{" in prefix or "}" in prefix:
@@ -431,9 +432,7 @@ class RedisDecisionHistory(DecisionHistory):
     ) -> RedisDecisionHistory:
         """A history with its own connections, each call bounded by ``timeout_s``, never retried."""
         client = connect_redis(topology, timeout_s=timeout_s, max_connections=32)
-        fast = None
-        if topology.mode == "standalone":
-            fast = PipelinedRedis.from_url(topology.url, timeout_s=timeout_s)
+        fast = pipelined_client(topology, timeout_s=timeout_s)
         return cls(client, limits, prefix=prefix, fast=fast)
 
     def key(self, tenant: str, session: str, part: str) -> str:

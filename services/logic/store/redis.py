@@ -39,7 +39,8 @@ from services.logic.store.base import (
     check_append_args,
 )
 from services.logic.store.resp import LuaScript, PipelinedRedis, RespError, RespUnavailable
-from services.logic.store.topology import RedisTopology, connect_redis
+from services.logic.store.resp_cluster import PipelinedCluster
+from services.logic.store.topology import DEFAULT_PORT, RedisTopology, connect_redis, parse_address
 
 # Errors that mean "Redis cannot serve now" (the caller degrades). Anything else (a WRONGTYPE key, a script
 # error) is a bug and propagates as is.
@@ -134,7 +135,7 @@ class RedisWindowStore(WindowStore):
 
     def __init__(
         self,
-        client: Redis | RedisCluster | PipelinedRedis,
+        client: Redis | RedisCluster | PipelinedRedis | PipelinedCluster,
         *,
         prefix: str = "guardad:",
         owns_client: bool = True,
@@ -145,7 +146,7 @@ class RedisWindowStore(WindowStore):
             raise InvalidInput(f"key prefix must not contain braces (they delimit the hash tag): {prefix!r}")
         if wait_replicas < 0 or wait_timeout_s <= 0:
             raise InvalidInput("wait_replicas must be >= 0 and wait_timeout_s > 0")
-        if wait_replicas and isinstance(client, PipelinedRedis):
+        if wait_replicas and isinstance(client, _PIPELINED):
             raise InvalidInput(
                 "WAIT needs a redis-py client (it blocks the pipelined client's one connection)"
             )
@@ -156,7 +157,7 @@ class RedisWindowStore(WindowStore):
         self._wait_ms = max(1, round(wait_timeout_s * 1000))  # WAIT's 0 would mean "forever"
         # EVALSHA, with SCRIPT LOAD and a second try when the server answers NOSCRIPT (restart, failover).
         self._scripts = {"append": _APPEND, "replace": _REPLACE}
-        if not isinstance(client, PipelinedRedis):
+        if not isinstance(client, _PIPELINED):
             self._registered = {name: client.register_script(s.source) for name, s in self._scripts.items()}
 
     @classmethod
@@ -199,10 +200,8 @@ class RedisWindowStore(WindowStore):
         ``max_connections`` sizes redis-py's pool (per node in a cluster; unused by the pipelined client).
         ``wait_replicas`` > 0: each write waits (``wait_timeout_s`` at most) for that many replicas to
         acknowledge it (see the module's docstring)."""
-        if topology.mode == "standalone" and not wait_replicas:
-            pipelined = PipelinedRedis.from_url(
-                topology.url, timeout_s=timeout_s, connect_timeout_s=connect_timeout_s
-            )
+        if not wait_replicas and topology.mode in ("standalone", "cluster"):
+            pipelined = pipelined_client(topology, timeout_s=timeout_s, connect_timeout_s=connect_timeout_s)
             if pipelined is not None:
                 return cls(pipelined, prefix=prefix)
         client = connect_redis(
@@ -219,7 +218,7 @@ class RedisWindowStore(WindowStore):
 
     async def read(self, key: SessionKey) -> list[StoredStep]:
         try:
-            if isinstance(self._client, PipelinedRedis):
+            if isinstance(self._client, _PIPELINED):
                 members: list[bytes] = await self._client.execute("ZRANGE", self.redis_key(key), 0, -1)
             else:
                 members = await self._client.zrange(self.redis_key(key), 0, -1)  # type: ignore[assignment]
@@ -269,7 +268,7 @@ class RedisWindowStore(WindowStore):
 
     async def reset(self, key: SessionKey) -> bool:
         try:
-            if isinstance(self._client, PipelinedRedis):
+            if isinstance(self._client, _PIPELINED):
                 deleted = await self._client.execute("DEL", self.redis_key(key))
             else:
                 deleted = await self._client.delete(self.redis_key(key))
@@ -281,7 +280,7 @@ class RedisWindowStore(WindowStore):
 
     async def ping(self) -> bool:
         try:
-            if isinstance(self._client, PipelinedRedis):
+            if isinstance(self._client, _PIPELINED):
                 return bool(await self._client.execute("PING") == b"PONG")
             return bool(await self._client.ping())
         except Exception:
@@ -289,7 +288,7 @@ class RedisWindowStore(WindowStore):
 
     async def close(self) -> None:
         if self._owns_client:
-            if isinstance(self._client, PipelinedRedis):
+            if isinstance(self._client, _PIPELINED):
                 await self._client.close()
             else:
                 await self._client.aclose()
@@ -317,7 +316,7 @@ class RedisWindowStore(WindowStore):
         """EVALSHA then WAIT on one connection (a pipeline: one round trip, in order), loading the script
         once on NOSCRIPT. Returns the script's reply and how many replicas acknowledged it (None when a
         cluster's slot moved meanwhile: the WAIT may have run on another node than the write)."""
-        assert not isinstance(self._client, PipelinedRedis)
+        assert not isinstance(self._client, _PIPELINED)
         source = self._scripts[script]
         client = self._client
         for attempt in range(2):
@@ -354,13 +353,31 @@ class RedisWindowStore(WindowStore):
     async def _run(self, script: str, key: str, args: tuple[Any, ...]) -> Any:
         """Run one of the store's Lua scripts on ``key``: EVALSHA, and on NOSCRIPT load it and retry once."""
         try:
-            if not isinstance(self._client, PipelinedRedis):
+            if not isinstance(self._client, _PIPELINED):
                 return await self._registered[script](keys=[key], args=args)
             return await self._client.run_script(self._scripts[script], [key], args)
         except REDIS_UNAVAILABLE as exc:
             _unavailable(script, exc)
         except RespError as exc:
             _reply_error(script, exc)
+
+
+_PIPELINED = (PipelinedRedis, PipelinedCluster)
+
+
+def pipelined_client(
+    topology: RedisTopology, *, timeout_s: float, connect_timeout_s: float | None = None
+) -> PipelinedRedis | PipelinedCluster | None:
+    """The pipelined client for a standalone server or a Cluster at a plain ``redis://`` URL; None where
+    redis-py serves (TLS, query options, Sentinel)."""
+    if topology.mode == "standalone":
+        return PipelinedRedis.from_url(topology.url, timeout_s=timeout_s, connect_timeout_s=connect_timeout_s)
+    if topology.mode == "cluster":
+        seeds = [parse_address(n, DEFAULT_PORT, "cluster node") for n in topology.cluster_nodes]
+        return PipelinedCluster.from_url(
+            topology.url, seeds, timeout_s=timeout_s, connect_timeout_s=connect_timeout_s
+        )
+    return None
 
 
 def _unavailable(op: str, exc: BaseException) -> NoReturn:

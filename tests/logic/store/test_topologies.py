@@ -17,6 +17,7 @@ from services.core.errors import NotReady
 from services.logic.core import make_store
 from services.logic.settings import LogicSettings
 from services.logic.store import AppendStatus, RedisWindowStore, SessionKey, StoredStep
+from services.logic.store.resp_cluster import PipelinedCluster
 from services.logic.store.topology import (
     BlockingSentinelConnectionPool,
     RedisTopology,
@@ -78,13 +79,107 @@ async def test_cluster_scripts_are_reloaded_after_a_script_flush(
         assert await cluster_store.replace(key, step(2), step(2)) is True
 
 
-async def test_cluster_client_has_the_timeouts_and_no_retries(cluster_store: RedisWindowStore) -> None:
-    client = cluster_store._client
+async def test_cluster_clients_have_the_timeouts_and_no_retries(
+    cluster_store: RedisWindowStore, cluster_wait_store: RedisWindowStore
+) -> None:
+    # A plain redis:// cluster: the pipelined client, a connection per master.
+    fast = cluster_store._client
+    assert isinstance(fast, PipelinedCluster) and fast.timeout_s == 2.0
+    assert await cluster_store.ping() is True
+    # With WAIT (or TLS): redis-py's cluster client, with the same bound and no retries.
+    client = cluster_wait_store._client
     assert isinstance(client, RedisCluster)
     assert client.retry.get_retries() == 0
     kwargs = client.get_connection_kwargs()
     assert kwargs["socket_timeout"] == kwargs["socket_connect_timeout"] == 2.0
-    assert await cluster_store.ping() is True
+    assert await cluster_wait_store.ping() is True
+
+
+async def test_the_pipelined_cluster_client_follows_a_moved_slot(
+    redis_cluster: RedisClusterServers, redis_prefix: str
+) -> None:
+    """A slot migrated to another master after the client read the map: its MOVED answer is followed (the map
+    read again), and the window is read and written on the slot's new owner."""
+    store = RedisWindowStore.from_topology(redis_cluster.topology, prefix=redis_prefix, timeout_s=2.0)
+    key = SessionKey("t", "moving")
+    try:
+        assert (
+            await store.append(key, step(1), expected_last_seq=None, max_len=4, ttl_s=TTL_S)
+        ).status.name == ("APPENDED")
+        slot = key_slot(store.redis_key(key).encode())
+        source = next(p for p in redis_cluster.primaries() if _serves(p, slot))
+        target = next(p for p in redis_cluster.primaries() if p != source)
+        _migrate(source, target, slot)
+        try:
+            assert [s.seq for s in await store.read(key)] == [1]
+            result = await store.append(key, step(2), expected_last_seq=1, max_len=4, ttl_s=TTL_S)
+            assert result.status.name == "APPENDED"
+            with sync_client(target) as client:
+                assert client.zcard(store.redis_key(key)) == 2
+        finally:
+            _migrate(target, source, slot)
+    finally:
+        await store.close()
+        redis_cluster.delete_prefixed(redis_prefix)
+
+
+async def test_the_pipelined_cluster_client_follows_ask_during_a_migration(
+    redis_cluster: RedisClusterServers, redis_prefix: str
+) -> None:
+    """Mid-migration (the key already on the target, the slot still the source's): the source answers ASK,
+    the command goes to the target after ASKING."""
+    store = RedisWindowStore.from_topology(redis_cluster.topology, prefix=redis_prefix, timeout_s=2.0)
+    key = SessionKey("t", "asked")
+    try:
+        await store.append(key, step(1), expected_last_seq=None, max_len=4, ttl_s=TTL_S)
+        slot = key_slot(store.redis_key(key).encode())
+        source = next(p for p in redis_cluster.primaries() if _serves(p, slot))
+        target = next(p for p in redis_cluster.primaries() if p != source)
+        _migrate(source, target, slot, finish=False)
+        try:
+            assert [s.seq for s in await store.read(key)] == [1]
+            result = await store.append(key, step(2), expected_last_seq=1, max_len=4, ttl_s=TTL_S)
+            assert result.status.name == "APPENDED"
+            with sync_client(target) as client:  # the importing node answers for the slot after ASKING
+                pipe = client.pipeline(transaction=False)
+                pipe.execute_command("ASKING")
+                pipe.zcard(store.redis_key(key))
+                assert pipe.execute()[-1] == 2
+        finally:
+            with sync_client(source) as src, sync_client(target) as dst:
+                target_id = dst.execute_command("CLUSTER", "MYID")
+                for client in (dst, src):  # finish the migration, then give the slot back
+                    client.execute_command("CLUSTER", "SETSLOT", slot, "NODE", target_id)
+            _migrate(target, source, slot)
+    finally:
+        await store.close()
+        redis_cluster.delete_prefixed(redis_prefix)
+
+
+def _serves(port: int, slot: int) -> bool:
+    with sync_client(port) as client:
+        for start, end, master, *_ in client.execute_command("CLUSTER", "SLOTS"):
+            if start <= slot <= end:
+                return int(master[1]) == port
+    return False
+
+
+def _migrate(source: int, target: int, slot: int, *, finish: bool = True) -> None:
+    """Move ``slot`` (and its keys) from master ``source`` to master ``target``, as redis-cli --cluster reshard;
+    without ``finish`` the keys are moved but the slot stays migrating (the source answers ASK for them)."""
+    with sync_client(source) as src, sync_client(target) as dst:
+        source_id, target_id = src.execute_command("CLUSTER", "MYID"), dst.execute_command("CLUSTER", "MYID")
+        dst.execute_command("CLUSTER", "SETSLOT", slot, "IMPORTING", source_id)
+        src.execute_command("CLUSTER", "SETSLOT", slot, "MIGRATING", target_id)
+        while keys := src.execute_command("CLUSTER", "GETKEYSINSLOT", slot, 100):
+            src.execute_command("MIGRATE", "127.0.0.1", target, "", 0, 5000, "KEYS", *keys)
+        if not finish:
+            return
+        for client in (dst, src):
+            client.execute_command("CLUSTER", "SETSLOT", slot, "NODE", target_id)
+    deadline = time.monotonic() + 10
+    while not _serves(target, slot) and time.monotonic() < deadline:
+        time.sleep(0.05)
 
 
 async def test_an_unreachable_cluster_is_not_ready_quickly() -> None:
@@ -161,7 +256,7 @@ async def test_settings_select_the_topology(
     settings = LogicSettings()
     assert settings.redis_cluster_nodes == tuple(redis_cluster.nodes[:2])
     async with make_store(settings) as store:
-        assert isinstance(store, RedisWindowStore) and isinstance(store._client, RedisCluster)
+        assert isinstance(store, RedisWindowStore) and isinstance(store._client, PipelinedCluster)
         assert await store.ping() is True
 
     monkeypatch.delenv("GUARDAD_LOGIC_REDIS_CLUSTER_NODES")
