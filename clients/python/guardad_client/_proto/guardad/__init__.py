@@ -1,0 +1,1 @@
+"""Generated protobuf code (scripts/generate_protos.sh); do not edit."""
