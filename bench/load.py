@@ -1,4 +1,4 @@
-"""Load and soak driver built on the project's async client (``clients.python.AsyncGuardClient``).
+"""Load and soak driver built on the project's async client (``guardad_client.AsyncGuardClient``).
 
 Many sessions, each a vehicle sending its steps in order at a steady rate, half over REST and half over gRPC,
 against a gateway started here in its own process (embedded mode, session windows in the machine's Redis under
@@ -23,7 +23,7 @@ from typing import Any
 
 from bench.common import machine, write
 from bench.gateway import API_KEY, VIOLATION_EVERY, _Server, step_body
-from clients.python import AsyncGuardClient
+from guardad_client import AsyncGuardClient
 from services.core.domain import Step
 from services.core.errors import GuardError
 from services.logic.core import LogicCore, step_digest

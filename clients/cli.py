@@ -8,7 +8,7 @@ import base64
 import sys
 from collections.abc import Awaitable, Callable, Sequence
 from pathlib import Path
-from typing import TextIO
+from typing import Any, TextIO
 
 import orjson
 from pydantic import ValidationError
@@ -16,13 +16,14 @@ from pydantic import ValidationError
 from services.core.errors import GuardError
 from services.gateway.auth import DEFAULT_TENANT
 from services.gateway.core import GatewayCore
-from services.gateway.schema import CheckRequest, CheckResponse
+from services.gateway.schema import CheckRequest
 from services.gateway.settings import GatewaySettings
 from services.logic.engine import SafetyLogic
 from services.logic.settings import LogicSettings
 
-# One step in, its decision out: the in-process gateway or a server through the client.
-Decide = Callable[[CheckRequest], Awaitable[CheckResponse]]
+# One step in, its decision out as the API's JSON object: the in-process gateway, or a server through the client
+# (guardad_client, whose answers are its own dataclasses: the JSON object is what both have in common).
+Decide = Callable[[CheckRequest], Awaitable[dict[str, Any]]]
 
 
 def _validation_message(exc: ValidationError) -> str:
@@ -34,8 +35,9 @@ def _validation_message(exc: ValidationError) -> str:
 
 
 def in_process(guard: GatewayCore) -> Decide:
-    async def decide(request: CheckRequest) -> CheckResponse:
-        return await guard.check(DEFAULT_TENANT, request.as_input(guard.settings.max_frame_b64_bytes))
+    async def decide(request: CheckRequest) -> dict[str, Any]:
+        decision = await guard.check(DEFAULT_TENANT, request.as_input(guard.settings.max_frame_b64_bytes))
+        return decision.model_dump(mode="json")
 
     return decide
 
@@ -58,7 +60,7 @@ async def replay_with(lines: TextIO, out: TextIO, decide: Decide) -> int:
         if not raw.strip():
             continue
         try:
-            result = (await decide(CheckRequest.model_validate_json(raw))).model_dump(mode="json")
+            result = await decide(CheckRequest.model_validate_json(raw))
         except ValidationError as exc:
             result = {"line": lineno, "error": "invalid step", "detail": _validation_message(exc)}
         except GuardError as exc:
@@ -88,7 +90,7 @@ async def local_gateway(rules: Path | None, order: int | None, *, perception: bo
 
 
 async def _remote(args: argparse.Namespace, work: Callable[[Decide], Awaitable[int]]) -> int:
-    from clients.python import AsyncGuardClient
+    from guardad_client import AsyncGuardClient
 
     transport = "grpc" if args.grpc else "rest"
     async with AsyncGuardClient(
@@ -103,12 +105,9 @@ async def _remote(args: argparse.Namespace, work: Callable[[Decide], Awaitable[i
         grpc_tls=True if args.tls else None,
     ) as client:
 
-        async def decide(request: CheckRequest) -> CheckResponse:
-            frame = request.frame.decode(1 << 62) if request.frame is not None else None
-            fmt = "png" if request.frame is not None and request.frame.png_b64 is not None else "jpeg"
-            return await client.check(
-                request.as_step(), frame=frame, frame_format=fmt, options=request.options
-            )
+        async def decide(request: CheckRequest) -> dict[str, Any]:
+            # The validated request, frame and options included, in the REST body's shape the client takes.
+            return (await client.check(request)).to_dict()
 
         return await work(decide)
 
@@ -204,7 +203,7 @@ def _check(args: argparse.Namespace) -> int:
         except GuardError as exc:
             print(f"guardad: {type(exc).__name__}: {exc.message}", file=sys.stderr)
             return 1
-        print(orjson.dumps(decision.model_dump(mode="json"), option=orjson.OPT_INDENT_2).decode())
+        print(orjson.dumps(decision, option=orjson.OPT_INDENT_2).decode())
         return 0
 
     if args.url or args.grpc:

@@ -1,5 +1,8 @@
-"""Dependencies point one way: core ← logic, perception, revision ← gateway ← CLI / eval (the Python client
-beside the gateway: it speaks the gateway's wire API).
+"""Dependencies point one way: guardad_client ← core ← logic, perception, revision ← gateway ← CLI / eval.
+
+The Python client (``clients/python/guardad_client``, its own distribution) is the bottom layer: it imports
+nothing of the project, and nothing outside the standard library but its three dependencies; the core re-exports
+its error table, and the CLI and the evaluation call servers through it.
 
 Every import in ``services/`` and ``clients/`` (top level, in functions and under ``TYPE_CHECKING`` alike,
 relative ones resolved) is read with :mod:`ast` and checked against the layers below: no service imports a
@@ -18,22 +21,24 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 SERVICES = ("logic", "perception", "revision")
-# package -> the packages it may import besides itself (services.proto_gen is the generated wire code).
+CLIENT = "guardad_client"
+# package -> the packages it may import besides itself (services.proto_gen is the generated wire code). The
+# services reach the client's table through services.core.errors, so only the core imports the client directly,
+# and the eval harness and the CLI, which call servers through it.
 ALLOWED: dict[str, frozenset[str]] = {
+    CLIENT: frozenset(),
     "services.proto_gen": frozenset(),
-    "services.core": frozenset({"services.proto_gen"}),
+    "services.core": frozenset({"services.proto_gen", CLIENT}),
     **{f"services.{s}": frozenset({"services.core", "services.proto_gen"}) for s in SERVICES},
     "services.gateway": frozenset(
         {"services.core", "services.proto_gen", *(f"services.{s}" for s in SERVICES)}
     ),
-    # The Python client (clients/python) speaks the gateway's wire API (its schema, the generated stubs).
-    "clients.python": frozenset({"services.core", "services.proto_gen", "services.gateway"}),
     "services.eval": frozenset(
         {
             "services.core",
             "services.proto_gen",
             "services.gateway",
-            "clients.python",
+            CLIENT,
             *(f"services.{s}" for s in SERVICES),
         }
     ),
@@ -43,21 +48,23 @@ ALLOWED: dict[str, frozenset[str]] = {
             "services.proto_gen",
             "services.gateway",
             "services.eval",
-            "clients.python",
+            CLIENT,
             *(f"services.{s}" for s in SERVICES),
         }
     ),
 }
+# What the client distribution may import besides the standard library and itself: its dependencies.
+CLIENT_DEPENDENCIES = frozenset({"httpx", "grpc", "google.protobuf"})
 # Modules of the optional extras (perception, torchscript, eval) that a base install does not have.
 EXTRA_MODULES = ("cv2", "onnx", "onnxruntime", "PIL", "torch", "gymnasium", "highway_env", "matplotlib")
 
 
 def owner(module: str) -> str | None:
-    """The layer a module belongs to: ``services.<part>``, ``clients.python`` (the Python client) or
+    """The layer a module belongs to: ``services.<part>``, ``guardad_client`` (the Python client) or
     ``clients`` (the CLI); None outside the project."""
     parts = module.split(".")
-    if parts[0] == "clients":
-        return "clients.python" if parts[1:2] == ["python"] else "clients"
+    if parts[0] in ("clients", CLIENT):
+        return parts[0]
     if parts[0] == "services" and len(parts) > 1:
         return f"services.{parts[1]}"
     return None
@@ -65,6 +72,8 @@ def owner(module: str) -> str | None:
 
 def module_name(path: Path) -> str:
     parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    if parts[:2] == ["clients", "python"]:  # the client distribution's root: its package is guardad_client
+        parts = parts[2:]
     if parts[-1] == "__init__":
         parts.pop()
     return ".".join(parts)
@@ -88,7 +97,7 @@ def imports(path: Path) -> Iterator[tuple[int, str]]:
 
 def project_files() -> list[Path]:
     files = [*ROOT.glob("services/*/**/*.py"), *ROOT.glob("clients/**/*.py")]  # services/__init__: no layer
-    return sorted(f for f in files if "proto_gen" not in f.parts)
+    return sorted(f for f in files if "proto_gen" not in f.parts and "_proto" not in f.parts)
 
 
 def forbidden(path: Path) -> list[str]:
@@ -119,8 +128,25 @@ def test_no_import_points_up_or_sideways() -> None:
     )
 
 
+def test_the_client_needs_only_its_dependencies() -> None:
+    """The client distribution imports the standard library, itself and httpx, grpcio and protobuf only (its
+    pyproject's dependencies): nothing of the servers (pydantic, FastAPI, Redis, grpcio-status ...)."""
+    client = ROOT / "clients" / "python" / CLIENT
+    assert (client / "py.typed").is_file()
+    found = []
+    for path in sorted(client.rglob("*.py")):
+        for line, target in imports(path):
+            top = target.split(".")[0]
+            if top in sys.stdlib_module_names or top == CLIENT or top == "__future__":
+                continue
+            if not any(target == d or target.startswith(f"{d}.") for d in CLIENT_DEPENDENCIES):
+                found.append(f"{path.relative_to(ROOT)}:{line}: {target}")
+    assert not found, "the client imports beyond httpx, grpcio and protobuf:\n" + "\n".join(found)
+
+
 def test_a_forbidden_import_is_caught(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """The check itself: a logic module importing the revision, and a core one importing the logic, fail."""
+    """The check itself: a logic module importing the revision, a core one importing the logic, and the
+    client importing anything of the services, fail."""
     fake_root = tmp_path
     (fake_root / "services" / "logic").mkdir(parents=True)
     (fake_root / "services" / "core").mkdir(parents=True)
@@ -132,12 +158,17 @@ def test_a_forbidden_import_is_caught(tmp_path: Path, monkeypatch: pytest.Monkey
         "    from services.revision.core import RevisionCore\n"
     )
     (fake_root / "services" / "core" / "bad.py").write_text("def f():\n    import services.logic.engine\n")
+    (fake_root / "clients" / "python" / CLIENT).mkdir(parents=True)
+    (fake_root / "clients" / "python" / CLIENT / "bad.py").write_text("from services.core import errors\n")
     monkeypatch.setattr(sys.modules[__name__], "ROOT", fake_root)
     assert forbidden(fake_root / "services" / "logic" / "bad.py") == [
         "services/logic/bad.py:5: services.logic imports services.revision.core"
     ]
     assert forbidden(fake_root / "services" / "core" / "bad.py") == [
         "services/core/bad.py:2: services.core imports services.logic.engine"
+    ]
+    assert forbidden(fake_root / "clients" / "python" / CLIENT / "bad.py") == [
+        "clients/python/guardad_client/bad.py:1: guardad_client imports services.core"
     ]
 
 

@@ -7,32 +7,25 @@ Every error a server sends carries, in the standard ``grpc-status-details-bin`` 
 - ``google.rpc.BadRequest`` with one field violation per field an :class:`InvalidInput` names;
 - ``google.rpc.RetryInfo`` (``retry_delay``) on a :class:`RateLimited` whose wait is known.
 
-:func:`error_from_rpc` is the one decoder every client uses: the ErrorInfo reason picks the class; only a
-status without details (an old server, a proxy, gRPC's own errors) falls back to the code. Clients only: this
-module needs grpcio and grpcio-status, nothing of the servers.
+:func:`error_from_rpc` is the one decoder every client uses (:func:`guardad_client.decode.from_grpc`, the
+Python client's, which reads these details with protobuf alone): the ErrorInfo reason picks the class; only a
+status without details (an old server, a proxy, gRPC's own errors) falls back to the code.
 """
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple, TypeVar, cast
+from typing import Any, NamedTuple, cast
 
 import grpc
 from google.protobuf.any_pb2 import Any as AnyProto
-from google.protobuf.message import DecodeError, Message
+from google.protobuf.message import DecodeError
 from google.rpc import error_details_pb2, status_pb2
 from grpc_status import rpc_status
 
-from services.core.errors import (
-    DOMAIN,
-    FieldViolation,
-    GuardError,
-    InvalidInput,
-    RateLimited,
-    by_grpc_code,
-    by_reason,
-)
+from guardad_client.decode import from_grpc as error_from_rpc
+from services.core.errors import DOMAIN, GuardError, InvalidInput, RateLimited
 
-M = TypeVar("M", bound=Message)
+__all__ = ["INTERNAL_DETAILS", "RpcStatus", "error_from_rpc", "rich_status", "rpc_status_of", "status_code"]
 
 #: The message of an unexpected error (a bug); its traceback stays in the server's log.
 INTERNAL_DETAILS = "internal error"
@@ -88,42 +81,12 @@ def rpc_status_of(exc: GuardError | None) -> RpcStatus:
 
 
 def rich_status(exc: grpc.RpcError) -> status_pb2.Status | None:
-    """The ``google.rpc.Status`` a failed call carries, or None (none sent, or one that does not match the
-    call's code and message: a proxy rewrote the status)."""
+    """The ``google.rpc.Status`` a failed call carries, as googleapis' own message (for tests and tools that
+    look at what a server sent), or None (none sent, or one that does not match the call's code and message:
+    a proxy rewrote the status). Clients decode with :func:`error_from_rpc` instead."""
     try:
         # A failed call is a grpc.Call too (the sync _InactiveRpcError and grpc.aio's AioRpcError alike).
         status: status_pb2.Status | None = rpc_status.from_call(cast(grpc.Call, exc))
     except (ValueError, DecodeError):
         return None
     return status
-
-
-def _unpack(details: list[AnyProto], kind: type[M]) -> M | None:
-    """The first detail of type ``kind``, if any."""
-    for detail in details:
-        message = kind()
-        if detail.Unpack(message):  # False for a detail of another type
-            return message
-    return None
-
-
-def error_from_rpc(exc: grpc.RpcError, message: str | None = None) -> GuardError:
-    """A failed call as the taxonomy: the class from the ErrorInfo reason, else from the code; ``message``
-    defaults to the status's details."""
-    code = exc.code()
-    name = code.name if isinstance(code, grpc.StatusCode) else "UNKNOWN"
-    text = message if message is not None else (exc.details() or name)
-    status = rich_status(exc)
-    details = list(status.details) if status is not None else []
-    info = _unpack(details, error_details_pb2.ErrorInfo)
-    bad = _unpack(details, error_details_pb2.BadRequest)
-    retry = _unpack(details, error_details_pb2.RetryInfo)
-    cls = by_reason(info.reason) if info is not None and info.domain == DOMAIN else None
-    if cls is None:
-        cls = by_grpc_code(name)
-    error = cls.decoded(text, dict(info.metadata) if info is not None else {})
-    if isinstance(error, InvalidInput) and bad is not None:
-        error.fields = tuple(FieldViolation(v.field, v.description) for v in bad.field_violations)
-    if isinstance(error, RateLimited) and retry is not None and retry.HasField("retry_delay"):
-        error.retry_after_s = retry.retry_delay.ToNanoseconds() / 1e9
-    return error

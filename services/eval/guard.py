@@ -1,5 +1,5 @@
 """Guard modes and the guard behind them: in process (``build_gateway`` + ``GatewayCore.check``, the
-default) or a running server through :class:`clients.python.AsyncGuardClient` (``--url``)."""
+default) or a running server through :class:`guardad_client.AsyncGuardClient` (``--url``)."""
 
 from __future__ import annotations
 
@@ -124,14 +124,15 @@ class RemoteGuard:
     """A running guard server through the public Python client (REST)."""
 
     def __init__(self, url: str, api_key: str | None = None) -> None:
-        from clients.python import AsyncGuardClient
+        from guardad_client import AsyncGuardClient
 
         self.client = AsyncGuardClient(url, api_key=api_key, timeout_s=10.0)
 
     async def check(self, step: Step, options: CheckOptions, *, resubmit: bool = False) -> CheckResponse:
         if resubmit:
             options = options.model_copy(update={"resubmit": True})
-        return await self.client.check(step, options=options)
+        # The client answers its own dataclass; the harness reads the server's model (its JSON is the same).
+        return CheckResponse.model_validate((await self.client.check(step, options=options)).to_dict())
 
     async def close(self) -> None:
         await self.client.aclose()

@@ -19,7 +19,7 @@ import uvicorn
 from google.rpc import error_details_pb2
 from starlette.types import ASGIApp, Receive, Scope, Send
 
-from clients.python import AsyncGuardClient, GuardClient
+from guardad_client import AsyncGuardClient, GuardClient
 from services.core.domain import Step
 from services.core.error_details import rich_status
 from services.core.errors import InvalidInput, RateLimited, TooLarge

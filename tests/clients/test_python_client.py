@@ -7,8 +7,8 @@ from collections.abc import AsyncIterator
 
 import pytest
 
-from clients.python import AsyncGuardClient, GuardClient
-from services.core.errors import Conflict, Forbidden, NotReady, RateLimited
+from guardad_client import AsyncGuardClient, GuardClient
+from services.core.errors import Conflict, Forbidden, InvalidInput, NotReady, RateLimited
 from services.gateway.grpc_service import create_grpc_server
 from tests.gateway.conftest import KEYS, make_core
 
@@ -83,3 +83,117 @@ async def test_grpc_clients(grpc_target: str) -> None:
     ) as guard:
         with pytest.raises(RateLimited):
             await guard.check({**RED, "seq": 3})
+
+
+@pytest.fixture
+async def open_grpc_target() -> AsyncIterator[str]:
+    """A gateway's gRPC server without a rate limit."""
+    server, port = create_grpc_server(make_core(rate_limit_rps=0), "127.0.0.1:0")
+    await server.start()
+    try:
+        yield f"127.0.0.1:{port}"
+    finally:
+        await server.stop(None)
+
+
+def _steps(session: str, seqs: range) -> list[dict[str, object]]:
+    return [{**RED, "session_id": session, "seq": s, "timestamp": s * 0.1} for s in seqs]
+
+
+async def test_batch_over_grpc_is_check_batch(open_grpc_target: str) -> None:
+    async with AsyncGuardClient(
+        transport="grpc", grpc_target=open_grpc_target, api_key=KEYS["acme"]
+    ) as guard:
+        await guard.check({**RED, "session_id": "b"})
+        items = await guard.check_batch(
+            [{**RED, "session_id": "b", "seq": 2}, {**RED, "session_id": "b", "action": {"text": "stop"}}]
+        )
+    decided, stale = items
+    assert decided.decision is not None and decided.decision.seq == 2 and decided.status == 200
+    assert stale.decision is None and (stale.error, stale.status) == ("Conflict", 409) and stale.detail
+
+
+async def test_stream_session_is_an_async_iterator(open_grpc_target: str) -> None:
+    async def steps() -> AsyncIterator[dict[str, object]]:  # an async source, as a camera loop would be
+        for step in _steps("s1", range(1, 5)):
+            yield step
+
+    async with AsyncGuardClient(
+        transport="grpc", grpc_target=open_grpc_target, api_key=KEYS["acme"]
+    ) as guard:
+        seqs = [d.seq async for d in guard.stream(steps())]
+        assert seqs == [1, 2, 3, 4]
+        # The first failed step ends the stream with its error, after the decisions before it.
+        got: list[int] = []
+        with pytest.raises(Conflict):
+            async for d in guard.stream([*_steps("s1", range(5, 7)), {**RED, "session_id": "s1", "seq": 2}]):
+                got.append(d.seq)
+        assert got == [5, 6]
+        # A step that has no place in the message ends it too, after the ones before it, as InvalidInput.
+        got = []
+        with pytest.raises(InvalidInput, match="nonsense"):
+            async for d in guard.stream(
+                [*_steps("s2", range(1, 3)), {**RED, "session_id": "s2", "nonsense": 1}]
+            ):
+                got.append(d.seq)
+        assert got == [1, 2]
+        # Leaving early cancels the stream; the client stays usable.
+        async for _ in guard.stream(_steps("s3", range(1, 100))):
+            break
+        assert (await guard.check({**RED, "session_id": "s3", "seq": 200})).seq == 200
+
+
+async def test_sync_stream_and_batch(open_grpc_target: str) -> None:
+    def run() -> tuple[list[int], list[int]]:
+        with GuardClient(transport="grpc", grpc_target=open_grpc_target, api_key=KEYS["rival"]) as guard:
+            streamed = [d.seq for d in guard.stream(_steps("sync", range(1, 4)))]
+            batch = guard.check_batch(_steps("sync", range(4, 6)))
+            return streamed, [i.decision.seq for i in batch if i.decision is not None]
+
+    assert await asyncio.to_thread(run) == ([1, 2, 3], [4, 5])
+
+
+async def test_a_step_may_carry_its_options_and_frame_as_the_rest_body_does(
+    live_server: str, open_grpc_target: str
+) -> None:
+    step = {**RED, "options": {"strategy": "conservative"}}
+    async with AsyncGuardClient(live_server, api_key=KEYS["acme"]) as rest:
+        by_rest = await rest.check({**step, "session_id": "o1"})
+    async with AsyncGuardClient(transport="grpc", grpc_target=open_grpc_target, api_key=KEYS["acme"]) as grpc:
+        by_grpc = await grpc.check({**step, "session_id": "o1"})
+        with pytest.raises(InvalidInput, match="unknown options") as unknown:
+            await grpc.check(RED, options={"speed": 3})
+        assert unknown.value.fields[0].field == "options.speed"
+        # A frame reaches a gateway without perception over both transports alike: refused, naming it.
+        with pytest.raises(InvalidInput):
+            await grpc.check({**RED, "seq": 9, "entities": []}, frame=b"\xff\xd8\xff")
+    assert by_rest.strategy == by_grpc.strategy == "conservative"
+    assert by_rest.action == by_grpc.action
+
+
+async def test_the_client_reads_what_the_server_writes() -> None:
+    """The client's dataclasses have the server's fields, and read its answers over both transports back to
+    the same JSON (the CLI prints either)."""
+    from dataclasses import fields
+
+    from guardad_client import BatchItem as ClientBatchItem
+    from guardad_client import CheckResponse as ClientResponse
+    from guardad_client._wire import response
+    from services.gateway.grpc_service import response_to_proto
+    from services.gateway.schema import BatchItem, CheckInput, CheckResponse
+    from services.gateway.schema import CheckOptions as ServerOptions
+
+    assert [f.name for f in fields(ClientResponse)] == list(CheckResponse.model_fields)
+    assert [f.name for f in fields(ClientBatchItem)] == list(BatchItem.model_fields)
+    from guardad_client._wire import OPTION_NAMES
+
+    assert list(OPTION_NAMES) == list(ServerOptions.model_fields)
+    core = make_core()
+    from services.core.domain import Step
+
+    decision = await core.check("acme", CheckInput(Step.model_validate(RED)))
+    data = decision.model_dump(mode="json")
+    assert ClientResponse.from_dict(data).to_dict() == data
+    assert response(response_to_proto(decision)).to_dict() == data
+    assert ClientResponse.from_dict({**data, "added_later": 1}).to_dict() == data  # a newer server's answer
+    await core.close()

@@ -1,4 +1,4 @@
-"""The one error table (services.core.errors): it covers every GuardError subclass, its (code, reason) pairs
+"""The one error table (guardad_client.errors, re-exported by services.core.errors): it covers every GuardError subclass, its (code, reason) pairs
 are distinct, the docs show it as it is, and a detail-less answer decodes as documented."""
 
 from __future__ import annotations
@@ -10,6 +10,7 @@ from pathlib import Path
 import grpc
 import pytest
 
+import guardad_client.errors
 import services.gateway.app  # noqa: F401  (loads the gateway and, through it, every service's errors)
 from services.core import errors
 from services.core.errors import ERRORS, GuardError
@@ -20,7 +21,7 @@ ROOT = Path(__file__).resolve().parents[2]
 def _loaded_subclasses(cls: type[GuardError]) -> set[type[GuardError]]:
     found = set()
     for sub in cls.__subclasses__():
-        if sub.__module__.startswith(("services.", "clients.")):
+        if sub.__module__.startswith(("services.", "clients.", "guardad_client.")):
             found |= {sub, *_loaded_subclasses(sub)}
     return found
 
@@ -102,7 +103,8 @@ def test_http_statuses_and_names() -> None:
 
 
 def test_the_docstring_and_readme_show_the_table_as_it_is() -> None:
-    doc = errors.__doc__ or ""
+    assert errors.GuardError is guardad_client.errors.GuardError  # one table, re-exported
+    doc = guardad_client.errors.__doc__ or ""  # where the table lives
     readme = (ROOT / "README.md").read_text()
     for cls in ERRORS:
         row = (

@@ -26,7 +26,7 @@ import pytest
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 from pydantic import ValidationError
 
-from clients.python import AsyncGuardClient
+from guardad_client import AsyncGuardClient
 from services.core.errors import InvalidInput, NotReady
 from services.core.server import rest_server
 from services.core.settings import ServerSettings

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from clients.python import GuardClient
+from guardad_client import GuardClient
 from services.core.errors import NotReady
 
 ROOT = Path(__file__).resolve().parents[2]
