@@ -25,6 +25,8 @@ WORKDIR /src
 # Dependencies change less often than the code: README.md is the package's readme, needed by the build.
 COPY pyproject.toml README.md ./
 COPY services ./services
+# clients/ holds the CLI and the client package (clients/python/guardad_client), which the server distribution
+# bundles: the services read its error table.
 COPY clients ./clients
 RUN /opt/venv/bin/pip install ".[perception,tracing]"
 

@@ -1,6 +1,7 @@
 """A base install works: ``pip install .`` without extras, in a fresh virtual environment, gives a working
 ``guardad --help``, decides a step through ``guardad check`` and serves detections, while a frame is answered
-400 naming the missing extra.
+400 naming the missing extra; the client package (``clients/python``) comes with it. The client's own install,
+alone: tests/test_client_install.py.
 
 The project is copied (its sources and packaging files only) and installed from PyPI with pip's cache, so a
 repeated run takes about a minute on 2 cores; the first one downloads the base dependencies.
@@ -45,7 +46,11 @@ def base_install(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
     for name in ("pyproject.toml", "README.md"):
         shutil.copy2(ROOT / name, source / name)
     for package in ("services", "clients"):
-        shutil.copytree(ROOT / package, source / package, ignore=shutil.ignore_patterns("__pycache__"))
+        shutil.copytree(
+            ROOT / package,
+            source / package,
+            ignore=shutil.ignore_patterns("__pycache__", "build", "*.egg-info"),
+        )
     venv = where / "venv"
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=120)
     pip = [str(venv / "bin" / "python"), "-m", "pip", "--disable-pip-version-check", "--no-input"]
@@ -70,6 +75,18 @@ def run(bin_dir: Path, *args: str, stdin: str | None = None) -> subprocess.Compl
 def test_no_extra_is_installed(base_install: Path) -> None:
     probe = "import importlib.util as u; print([m for m in ('cv2', 'onnxruntime', 'PIL', 'torch') if u.find_spec(m)])"
     assert run(base_install, "python", "-c", probe).stdout.strip() == "[]"
+
+
+def test_the_client_package_comes_with_it(base_install: Path) -> None:
+    """The server distribution bundles guardad_client (its error table is the services'; the CLI calls
+    servers through it), installed once: the copy the services read is the client's own."""
+    probe = (
+        "import guardad_client, services.core.errors as e; "
+        "assert e.GuardError is guardad_client.GuardError; print(guardad_client.__file__)"
+    )
+    result = run(base_install, "python", "-c", probe)
+    assert result.returncode == 0, result.stderr
+    assert "site-packages/guardad_client/" in result.stdout
 
 
 def test_help_and_one_step_through_check(base_install: Path) -> None:
