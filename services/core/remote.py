@@ -1,5 +1,5 @@
 """Calling another GuardAD service over gRPC (the gateway's remote parts): one retry where the error table
-allows it, and the remote status as the shared taxonomy (decoded from the status details by
+allows it, its readiness from the health service (:func:`serving`), and the remote status as the shared taxonomy (decoded from the status details by
 :func:`services.core.error_details.error_from_rpc`, the decoder every client shares)."""
 
 from __future__ import annotations
@@ -10,6 +10,7 @@ from collections.abc import Awaitable, Callable
 from typing import TypeVar
 
 import grpc.aio
+from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 from services.core import errors
 from services.core.error_details import error_from_rpc
@@ -46,3 +47,15 @@ async def call_with_retry(call: Callable[[float], Awaitable[T]], timeout_s: floa
         return await call(deadline - time.monotonic())
     except grpc.aio.AioRpcError as exc:
         raise remote_error(exc, service) from None
+
+
+async def serving(channel: grpc.aio.Channel, service: str, timeout_s: float) -> bool:
+    """Whether the standard gRPC health service behind ``channel`` says ``service`` is SERVING: a remote
+    part's ``ready()``. A service that cannot be asked in ``timeout_s`` is not."""
+    try:
+        response = await health_pb2_grpc.HealthStub(channel).Check(  # type: ignore[attr-defined]
+            health_pb2.HealthCheckRequest(service=service), timeout=timeout_s
+        )
+    except grpc.aio.AioRpcError:
+        return False
+    return bool(response.status == health_pb2.HealthCheckResponse.SERVING)

@@ -2,12 +2,8 @@
 
 from __future__ import annotations
 
-import grpc
-import grpc.aio
-from grpc_health.v1 import health_pb2, health_pb2_grpc
-
 from services.core import tracing
-from services.core.remote import call_with_retry
+from services.core.remote import call_with_retry, serving
 from services.core.service_auth import client_interceptors
 from services.core.tls import ClientTls, aio_channel
 from services.perception.convert import result_from_proto
@@ -49,13 +45,7 @@ class GrpcPerceptionClient:
         return result_from_proto(response)
 
     async def ready(self) -> bool:
-        try:
-            response = await health_pb2_grpc.HealthStub(self._channel).Check(  # type: ignore[attr-defined]
-                health_pb2.HealthCheckRequest(service=SERVICE_NAME), timeout=self.timeout_s
-            )
-        except grpc.aio.AioRpcError:
-            return False
-        return bool(response.status == health_pb2.HealthCheckResponse.SERVING)
+        return await serving(self._channel, SERVICE_NAME, self.timeout_s)
 
     async def dependencies(self) -> dict[str, bool]:
         """The perception service."""

@@ -15,11 +15,11 @@ import logging
 
 import grpc
 import grpc.aio
-from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 from services.core import tracing
 from services.core.error_details import error_from_rpc
 from services.core.errors import InvalidInput, TooLarge
+from services.core.remote import serving
 from services.core.service_auth import client_interceptors
 from services.core.tls import ClientTls, aio_channel
 from services.proto_gen.guardad.v1 import revision_pb2_grpc
@@ -29,6 +29,9 @@ from services.revision.grpc_service import SERVICE_NAME
 from services.revision.settings import RevisionSettings, RevisionStrategy
 
 log = logging.getLogger(__name__)
+
+# A revision's own timeout is its deadline; a health check gets a fixed second.
+_READY_TIMEOUT_S = 1.0
 
 
 class GrpcRevisionClient:
@@ -75,13 +78,7 @@ class GrpcRevisionClient:
         return dataclasses.replace(result, fallback_reason="revision_unavailable")
 
     async def ready(self) -> bool:
-        try:
-            response = await health_pb2_grpc.HealthStub(self._channel).Check(  # type: ignore[attr-defined]
-                health_pb2.HealthCheckRequest(service=SERVICE_NAME), timeout=1.0
-            )
-        except grpc.aio.AioRpcError:
-            return False
-        return bool(response.status == health_pb2.HealthCheckResponse.SERVING)
+        return await serving(self._channel, SERVICE_NAME, _READY_TIMEOUT_S)
 
     async def dependencies(self) -> dict[str, bool]:
         """The revision service (without it a revision falls back to the guaranteed-safe action)."""
