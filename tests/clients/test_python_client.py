@@ -197,3 +197,65 @@ async def test_the_client_reads_what_the_server_writes() -> None:
     assert response(response_to_proto(decision)).to_dict() == data
     assert ClientResponse.from_dict({**data, "added_later": 1}).to_dict() == data  # a newer server's answer
     await core.close()
+
+
+FULL_STEP = {
+    "session_id": "full",
+    "seq": 7,
+    "timestamp": 0.7,
+    "action": {"text": "B", "options": {"A": "stop", "B": "turn left"}},
+    "entities": [
+        {
+            "id": "p1",
+            "class": "pedestrian",
+            "position": [12.0, 1.5],
+            "velocity": [0.0, -1.2],
+            "box": [10.0, 20.0, 30.0, 80.0],
+            "score": 0.9,
+        },
+        {"class": "car", "region": "left"},
+    ],
+    "environment": {"traffic_light": "green", "signs": ["yield", "slow"]},
+    "ego": {"speed": 6.0, "path": [[0.0, 0.0], [10.0, 2.0]], "in_junction": False, "horizon_s": 0.5},
+    "query": "What should the ego vehicle do?",
+}
+
+
+def test_a_step_reaches_the_server_the_same_over_both_transports() -> None:
+    """Every field of a step, its frame and options arrive as the same input whether the client sent the REST
+    body or the gRPC message (the server's own readers of each)."""
+    from guardad_client._wire import grpc_request, rest_body
+    from services.gateway.grpc_service import input_from_proto
+    from services.gateway.schema import CheckRequest
+
+    frame, options = b"\x89PNG", {"n": 2, "strategy": "conservative", "resubmit": True}
+    by_rest = CheckRequest.model_validate(rest_body(FULL_STEP, frame, "png", options)).as_input(1 << 20)
+    by_grpc = input_from_proto(grpc_request(FULL_STEP, frame, "png", options))
+    assert by_rest == by_grpc
+    assert by_grpc.step.entities[0].box == (10.0, 20.0, 30.0, 80.0) and by_grpc.options.n == 2
+
+
+@pytest.mark.parametrize(
+    ("change", "field"),
+    [
+        ({"entities": [{"class": "car", "position": [1.0]}]}, "step.entities.0.position"),
+        ({"ego": {"path": [[0.0, 0.0], "far"]}}, "step.ego.path.1"),
+        ({"environment": {"weather": "rain"}}, "step.environment.weather"),
+        ({"action": "stop"}, "step.action"),
+    ],
+)
+def test_a_step_without_a_place_in_the_message_is_refused_by_name(
+    change: dict[str, object], field: str
+) -> None:
+    from guardad_client._wire import grpc_request
+
+    with pytest.raises(InvalidInput) as refused:
+        grpc_request({**RED, **change})
+    assert refused.value.fields[0].field == field
+
+
+def test_a_value_of_the_wrong_type_is_invalid_input() -> None:
+    from guardad_client._wire import grpc_request
+
+    with pytest.raises(InvalidInput, match="invalid step"):
+        grpc_request({**RED, "seq": "one"})

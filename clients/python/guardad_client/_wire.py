@@ -12,8 +12,6 @@ import base64
 from collections.abc import Mapping
 from typing import Any, Literal, Protocol
 
-from google.protobuf import json_format
-
 from guardad_client._proto.guardad.v1 import gateway_pb2, types_pb2
 from guardad_client._types import BatchItem, CheckResponse, ConstraintState, DecidedAction, ViolatedConstraint
 from guardad_client.errors import InvalidInput
@@ -85,37 +83,68 @@ def _frame_bytes(frame: Any) -> tuple[bytes, FrameFormat]:
     raise InvalidInput.field("frame", "is either {'jpeg_b64': ...} or {'png_b64': ...}")
 
 
-def _vec(value: Any) -> Any:
+# The keys each object of a step may have (the REST API's), so that one without a place in the message is refused
+# by name rather than dropped.
+_STEP_KEYS = frozenset(
+    {"session_id", "seq", "timestamp", "action", "entities", "environment", "ego", "query"}
+)
+_ACTION_KEYS = frozenset({"text", "options", "lateral", "longitudinal"})
+_ENTITY_KEYS = frozenset({"id", "class", "position", "velocity", "region", "box", "score"})
+_ENVIRONMENT_KEYS = frozenset({"traffic_light", "signs"})
+_EGO_KEYS = frozenset({"speed", "path", "in_junction", "horizon_s"})
+
+
+def _given(data: Any, keys: frozenset[str], where: str) -> dict[str, Any]:
+    """The object's keys that are set (null is "not given", as in the JSON API); an unknown one is refused."""
+    if not isinstance(data, Mapping):
+        raise InvalidInput.field(where, "is not an object")
+    unknown = sorted(set(data) - keys)
+    if unknown:
+        raise InvalidInput.field(
+            f"{where}.{unknown[0]}", "is not a field", f"{where}: unknown fields {unknown}"
+        )
+    return {k: v for k, v in data.items() if v is not None}
+
+
+def _vec2(value: Any, where: str) -> types_pb2.Vec2:
     # The JSON API writes points as [x, y]; the message has Vec2 {x, y}.
-    if isinstance(value, list | tuple) and len(value) == 2:
-        return {"x": value[0], "y": value[1]}
-    return value
+    if not isinstance(value, list | tuple) or len(value) != 2:
+        raise InvalidInput.field(where, "is not a point [x, y]")
+    return types_pb2.Vec2(x=value[0], y=value[1])
 
 
-def _proto_json(step: dict[str, Any]) -> dict[str, Any]:
-    """The JSON API's step in the proto JSON mapping (points and boxes as messages, nulls left out)."""
-    out = {k: v for k, v in step.items() if v is not None}
-    entities = []
-    for entity in out.get("entities") or ():
-        e = {k: v for k, v in dict(entity).items() if v is not None}
-        for name in ("position", "velocity"):
-            if name in e:
-                e[name] = _vec(e[name])
-        box = e.get("box")
-        if isinstance(box, list | tuple) and len(box) == 4:
-            e["box"] = dict(zip(("x1", "y1", "x2", "y2"), box, strict=True))
-        entities.append(e)
-    if entities:
-        out["entities"] = entities
-    if isinstance(out.get("ego"), Mapping):
-        ego = {k: v for k, v in out["ego"].items() if v is not None}
+def _entity(data: Any, where: str) -> types_pb2.Entity:
+    e = _given(data, _ENTITY_KEYS, where)
+    if "class" in e:
+        e["cls"] = e.pop("class")
+    for name in ("position", "velocity"):
+        if name in e:
+            e[name] = _vec2(e[name], f"{where}.{name}")
+    if "box" in e:
+        box = e["box"]
+        if not isinstance(box, list | tuple) or len(box) != 4:
+            raise InvalidInput.field(f"{where}.box", "is not a box [x1, y1, x2, y2]")
+        e["box"] = types_pb2.Box(x1=box[0], y1=box[1], x2=box[2], y2=box[3])
+    return types_pb2.Entity(**e)
+
+
+def _step_message(data: Mapping[str, Any]) -> types_pb2.Step:
+    """The ``guardad.v1.Step`` of a step in the JSON API's shape (checked for shape only: the server validates)."""
+    step = _given(data, _STEP_KEYS, "step")
+    if "action" in step:
+        step["action"] = types_pb2.ActionInput(**_given(step["action"], _ACTION_KEYS, "step.action"))
+    if "entities" in step:
+        step["entities"] = [_entity(e, f"step.entities.{i}") for i, e in enumerate(step["entities"])]
+    if "environment" in step:
+        step["environment"] = types_pb2.Environment(
+            **_given(step["environment"], _ENVIRONMENT_KEYS, "step.environment")
+        )
+    if "ego" in step:
+        ego = _given(step["ego"], _EGO_KEYS, "step.ego")
         if "path" in ego:
-            ego["path"] = [_vec(p) for p in ego["path"]]
-        out["ego"] = ego
-    for name in ("action", "environment"):
-        if isinstance(out.get(name), Mapping):
-            out[name] = {k: v for k, v in out[name].items() if v is not None}
-    return out
+            ego["path"] = [_vec2(p, f"step.ego.path.{i}") for i, p in enumerate(ego["path"])]
+        step["ego"] = types_pb2.EgoState(**ego)
+    return types_pb2.Step(**step)
 
 
 def grpc_request(
@@ -125,10 +154,9 @@ def grpc_request(
     a REST body)."""
     data = step_data(step)
     sent_frame, sent_options = data.pop("frame", None), data.pop("options", None)
-    message = gateway_pb2.CheckRequest()
     try:
-        json_format.ParseDict(_proto_json(data), message.step)
-    except (json_format.ParseError, TypeError, ValueError) as exc:
+        message = gateway_pb2.CheckRequest(step=_step_message(data))
+    except (TypeError, ValueError) as exc:  # protobuf's own: a value of the wrong type
         raise InvalidInput(f"invalid step: {exc}") from None
     if frame is None and sent_frame is not None:
         frame, fmt = _frame_bytes(sent_frame)
