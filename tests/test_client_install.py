@@ -15,25 +15,16 @@ import os
 import shutil
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
-import httpx
 import pytest
 
-from tests.gateway.conftest import free_port
+from tests.gateway_process import RED_STEP, Gateway, gateway_env, running_gateway
 
 ROOT = Path(__file__).resolve().parents[1]
 KEY = "vehicle-key"
-STEP = {
-    "session_id": "car-1",
-    "seq": 1,
-    "timestamp": 0.0,
-    "action": {"text": "The ego vehicle is going straight. The ego vehicle is driving fast."},
-    "environment": {"traffic_light": "red"},
-    "ego": {"speed": 8.0},
-}
+STEP = RED_STEP
 # Run by the client environment's interpreter: every call the vehicle side makes, one JSON line of results.
 PROBE = """
 import asyncio, importlib.util, json, sys
@@ -95,42 +86,18 @@ def client_python(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def gateway() -> Iterator[tuple[str, str]]:
+def gateway() -> Iterator[Gateway]:
     """A real gateway (``guardad serve``, this environment's) on free ports, with one API key."""
-    port, grpc_port = free_port(), free_port()
-    env = {k: v for k, v in os.environ.items() if not k.startswith("GUARDAD_")}
-    env["GUARDAD_GATEWAY_API_KEYS"] = f"{KEY}=fleet"
-    env["GUARDAD_LOGIC_STORE"] = "memory"
-    env["GUARDAD_GATEWAY_PERCEPTION"] = "false"  # the steps carry their detections
-    server = subprocess.Popen(
-        [sys.executable, "-m", "clients.cli", "serve", "--port", str(port), "--grpc-port", str(grpc_port)],
-        env=env,
-        cwd=ROOT,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
+    env = gateway_env(
+        GUARDAD_GATEWAY_API_KEYS=f"{KEY}=fleet",
+        GUARDAD_LOGIC_STORE="memory",
+        GUARDAD_GATEWAY_PERCEPTION="false",  # the steps carry their detections
     )
-    url = f"http://127.0.0.1:{port}"
-    try:
-        deadline = time.monotonic() + 60
-        while True:
-            assert server.poll() is None, f"the gateway exited: {server.communicate()[1][-3000:]}"
-            try:
-                if httpx.get(f"{url}/health/ready", timeout=2).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            assert time.monotonic() < deadline, "the gateway did not become ready"
-            time.sleep(0.2)
-        yield url, f"127.0.0.1:{grpc_port}"
-    finally:
-        server.terminate()
-        server.wait(20)
-        assert server.stderr is not None
-        server.stderr.close()
+    with running_gateway([sys.executable, "-m", "clients.cli"], env, ROOT) as served:
+        yield served
 
 
-def test_the_client_alone_decides_over_rest_and_grpc(client_python: Path, gateway: tuple[str, str]) -> None:
+def test_the_client_alone_decides_over_rest_and_grpc(client_python: Path, gateway: Gateway) -> None:
     url, target = gateway
     result = subprocess.run(
         [str(client_python), "-c", PROBE, url, target, KEY, json.dumps(STEP)],

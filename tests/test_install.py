@@ -11,28 +11,19 @@ from __future__ import annotations
 
 import base64
 import json
-import os
 import shutil
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import httpx
 import pytest
 
-from tests.gateway.conftest import free_port
+from tests.gateway_process import RED_STEP, gateway_env, running_gateway
 
 ROOT = Path(__file__).resolve().parents[1]
-STEP = {
-    "session_id": "car-1",
-    "seq": 1,
-    "timestamp": 0.0,
-    "action": {"text": "The ego vehicle is going straight. The ego vehicle is driving fast."},
-    "environment": {"traffic_light": "red"},
-    "ego": {"speed": 8.0},
-}
+STEP = RED_STEP
 
 pytestmark = pytest.mark.slow
 
@@ -60,14 +51,13 @@ def base_install(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
 
 
 def run(bin_dir: Path, *args: str, stdin: str | None = None) -> subprocess.CompletedProcess[str]:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("GUARDAD_")}
     return subprocess.run(
         [str(bin_dir / args[0]), *args[1:]],
         input=stdin,
         capture_output=True,
         text=True,
         timeout=120,
-        env=env,
+        env=gateway_env(),
         cwd=bin_dir.parent,  # not the repository: the installed package, nothing else
     )
 
@@ -101,37 +91,12 @@ def test_help_and_one_step_through_check(base_install: Path) -> None:
 
 
 def test_the_gateway_serves_detections_and_names_the_missing_extra(base_install: Path) -> None:
-    port, grpc_port = free_port(), free_port()
-    env = {k: v for k, v in os.environ.items() if not k.startswith("GUARDAD_")}
-    env["GUARDAD_GATEWAY_AUTH_DISABLED"] = "true"
-    server = subprocess.Popen(
-        [str(base_install / "guardad"), "serve", "--port", str(port), "--grpc-port", str(grpc_port)],
-        env=env,
-        cwd=base_install.parent,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    url = f"http://127.0.0.1:{port}"
-    try:
-        deadline = time.monotonic() + 60
-        while True:
-            assert server.poll() is None, f"the gateway exited: {server.communicate()[1][-3000:]}"
-            try:
-                if httpx.get(f"{url}/health/ready", timeout=2).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            assert time.monotonic() < deadline, "the gateway did not become ready"
-            time.sleep(0.2)
+    env = gateway_env(GUARDAD_GATEWAY_AUTH_DISABLED="true")
+    with running_gateway([str(base_install / "guardad")], env, base_install.parent) as gateway:
+        url = gateway.url
         decided = httpx.post(f"{url}/v1/guard/check", json=STEP, timeout=10)
         assert decided.status_code == 200 and decided.json()["violation"] is True
         frame = {"jpeg_b64": base64.b64encode(b"\xff\xd8\xff").decode()}
         refused = httpx.post(f"{url}/v1/guard/check", json={**STEP, "seq": 2, "frame": frame}, timeout=10)
         assert refused.status_code == 400 and refused.json()["error"] == "InvalidInput"
         assert "pip install 'guardad[perception]'" in refused.json()["detail"]
-    finally:
-        server.terminate()
-        server.wait(20)
-        assert server.stderr is not None
-        server.stderr.close()
