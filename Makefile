@@ -81,6 +81,7 @@ eval-ncap: install
 soak: install
 	PYTHONPATH=. $(PY) -m bench.load --soak 300
 
+# The protobuf code from proto/: services/proto_gen and the client's own copy, clients/python/guardad_client/_proto.
 generate: install
 	PYTHON=$(PY) bash scripts/generate_protos.sh
 
