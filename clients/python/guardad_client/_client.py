@@ -26,7 +26,7 @@ from guardad_client._wire import (
     response,
     rest_body,
 )
-from guardad_client.decode import from_grpc, from_http, retry_delay
+from guardad_client.decode import from_failed_call, from_http, retry_delay
 from guardad_client.errors import GuardError, InvalidInput, NotReady
 
 T = TypeVar("T")
@@ -48,10 +48,7 @@ def _translate(exc: Exception) -> Exception:
     if isinstance(exc, httpx.TransportError):
         return NotReady(f"cannot reach the guard: {exc!r}")
     if isinstance(exc, grpc.RpcError):
-        code = getattr(exc, "code", None)
-        details = getattr(exc, "details", None)
-        name = getattr(code() if callable(code) else None, "name", "UNKNOWN")
-        return from_grpc(exc, f"{name}: {(details() if callable(details) else None) or ''}")
+        return from_failed_call(exc)
     return exc
 
 

@@ -98,6 +98,12 @@ def from_grpc(exc: grpc.RpcError, message: str | None = None) -> errors.GuardErr
     return error
 
 
+def from_failed_call(exc: grpc.RpcError) -> errors.GuardError:
+    """:func:`from_grpc` with the message ``CODE: details``, as this client reports a call's failure."""
+    code, sent, _ = _failed_call(exc)
+    return from_grpc(exc, f"{code.name if code is not None else 'UNKNOWN'}: {sent}")
+
+
 def from_http(status: int, body: object, headers: Mapping[str, str] | None = None) -> errors.GuardError:
     """An HTTP error answer: the class the body's ``error`` names (when its status agrees), else the status's;
     a ``Retry-After`` (seconds) becomes :attr:`RateLimited.retry_after_s`."""
