@@ -11,7 +11,6 @@ import hashlib
 import logging
 import time
 from collections import OrderedDict
-from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, replace
 
 from services.core import action_space, tracing
@@ -66,9 +65,6 @@ def _observation(step_json: str) -> Step:
     return Step.model_validate_json(step_json)
 
 
-# The gateway's hook between deciding and storing: the logic's verdict -> the final decision (revision).
-Finalize = Callable[[Verdict], Awaitable[Decision]]
-
 _MAX_RACES = 16  # optimistic-concurrency retries before a step is refused as contended
 
 
@@ -97,11 +93,13 @@ class WindowEntry:
 @dataclass(frozen=True, slots=True)
 class _Window:
     """A session's window as this process last wrote it: the decoded records, and its last step's seq and
-    digest (the append's expectation; the stored bytes themselves are only needed for replays, which read)."""
+    digest (the append's expectation) and stored entry (what a commit of its revised decision replaces, without
+    reading it back; replays read)."""
 
     history: tuple[StepRecord, ...]
     last_seq: int
     last_digest: str
+    last_entry: StoredStep
 
 
 class WindowCache:
@@ -190,13 +188,11 @@ class LogicCore:
     def from_settings(cls, settings: LogicSettings, *, metrics: LogicMetrics | None = None) -> LogicCore:
         return cls(SafetyLogic.from_settings(settings), make_store(settings), metrics=metrics)
 
-    async def update(
-        self, tenant: str, step: Step, *, order: int | None = None, finalize: Finalize | None = None
-    ) -> LogicResult:
-        """Decide one step against its session's window and append it atomically.
+    async def update(self, tenant: str, step: Step, *, order: int | None = None) -> LogicResult:
+        """Decide one step against its session's window and append it, with the decision, atomically.
 
-        ``finalize`` (the gateway's revision) may replace the logic's decision before it is stored, so an
-        identical retry returns the final decision. ``order`` may not exceed the settings' max_order: the
+        The gateway revises a violating decision afterwards and stores the final one with :meth:`commit`
+        (the same order in process and over the wire). ``order`` may not exceed the settings' max_order: the
         window keeps that many steps, so a larger n could not see n steps."""
         limit = self.settings.window_length
         if order is not None and order > limit:
@@ -243,8 +239,6 @@ class LogicCore:
                 assessment.soft_allowed,
                 tuple(r.observation for r in history if r.observation is not None),
             )
-            if finalize is not None and decision.violation:
-                decision = await finalize(verdict)
             record = replace(assessment.record, observation=step_json)
             candidate = StoredStep(step.seq, digest, record.to_bytes(), decision.model_dump_json().encode())
             try:
@@ -263,7 +257,7 @@ class LogicCore:
             if result.status is AppendStatus.APPENDED:
                 # The store's window ended with ``last`` before this append (it checked): this is its window now.
                 keep = self.settings.window_length
-                self.windows.put(key, _Window((*history, record)[-keep:], step.seq, digest))
+                self.windows.put(key, _Window((*history, record)[-keep:], step.seq, digest, candidate))
                 self.metrics.decisions.labels("violation" if decision.violation else "ok").inc()
                 return LogicResult(decision, verdict, replayed=False, degraded=False)
             self.windows.drop(key)
@@ -328,8 +322,23 @@ class LogicCore:
         return LogicResult(decision, None, replayed=False, degraded=False)
 
     async def commit(self, tenant: str, session_id: str, seq: int, decision: Decision) -> None:
-        """Replace the stored decision of ``seq`` (the gateway's revised one, in remote mode)."""
+        """Replace the stored decision of ``seq`` with the gateway's revised one, so an identical retry gets it.
+
+        The entry this process appended last is replaced as it knows it (one write, no read); anything else,
+        or an entry that changed meanwhile, is read from the store first."""
         key = SessionKey(tenant, session_id)
+        encoded = decision.model_dump_json().encode()
+        cached = self.windows.get(key)
+        if cached is not None and cached.last_seq == seq:
+            if decision.seq != seq or decision.session_id != session_id:
+                raise InvalidInput("the decision to commit belongs to another step")
+            known = cached.last_entry
+            replacement = StoredStep(seq, known.digest, known.record, encoded)
+            with tracing.span("store.replace"):
+                if await self.store.replace(key, known, replacement):
+                    self.windows.put(key, replace(cached, last_entry=replacement))
+                    return
+            self.windows.drop(key)  # another writer came in between: the store says what is there
         with tracing.span("store.read"):
             stored = await self.store.read(key)
         entry = next((e for e in stored if e.seq == seq), None)
@@ -337,7 +346,7 @@ class LogicCore:
             raise NotFound(f"session {session_id!r}: no stored step with seq {seq}")
         if decision.seq != seq or decision.session_id != session_id:
             raise InvalidInput("the decision to commit belongs to another step")
-        replacement = StoredStep(seq, entry.digest, entry.record, decision.model_dump_json().encode())
+        replacement = StoredStep(seq, entry.digest, entry.record, encoded)
         with tracing.span("store.replace"):
             replaced = await self.store.replace(key, entry, replacement)
         if not replaced:

@@ -194,20 +194,30 @@ async def test_commit_replaces_the_stored_decision(store: WindowStore) -> None:
         await core.commit("t", "s1", 1, revised.model_copy(update={"seq": 2}))
 
 
-async def test_finalize_sees_the_verdict_and_its_observations(store: WindowStore) -> None:
+async def test_commit_of_an_entry_this_process_does_not_know_reads_it_first(store: WindowStore) -> None:
+    writer, other = LogicCore(LOGIC, store), LogicCore(LOGIC, store)  # two replicas on one store
+    red = _step(1, environment={"traffic_light": "red"})
+    first = await writer.update("t", red)
+    await writer.update("t", _step(2))
+    # Not the last step appended (read from the store), then one the other replica never saw (read too).
+    await writer.commit("t", "s1", 1, first.decision.model_copy(update={"strategy": "reprompt"}))
+    assert (await writer.update("t", red)).decision.strategy == "reprompt"
+    third = await writer.update("t", _step(3, environment={"traffic_light": "red"}))
+    await other.commit("t", "s1", 3, third.decision.model_copy(update={"strategy": "reprompt"}))
+    # The writer's own copy of its last entry is stale now: its replace misses, it reads, and the commit lands.
+    await writer.commit("t", "s1", 3, third.decision.model_copy(update={"strategy": "caller"}))
+    stored = await other.update("t", _step(3, environment={"traffic_light": "red"}))
+    assert stored.replayed and stored.decision.strategy == "caller"
+
+
+async def test_a_violating_update_carries_the_verdict_revision_needs(store: WindowStore) -> None:
     core = LogicCore(LOGIC, store)
     await core.update("t", _step(1, query="first?"))
-    seen = []
-
-    async def finalize(verdict):  # type: ignore[no-untyped-def]
-        seen.append(verdict)
-        return verdict.decision.model_copy(update={"strategy": "reprompt"})
-
-    result = await core.update("t", _step(2, environment={"traffic_light": "red"}), finalize=finalize)
-    (verdict,) = seen
-    assert result.decision.strategy == "reprompt" and verdict.decision.violation
+    result = await core.update("t", _step(2, environment={"traffic_light": "red"}))
+    verdict = result.verdict
+    assert verdict is not None and verdict.decision == result.decision and verdict.decision.violation
     assert [o.query for o in verdict.observations(2)] == ["first?"] and verdict.observations(1) == ()
     assert verdict.hard_allowed and verdict.base is not None and verdict.base.longitudinal == "accelerate"
-    # A step without violation never reaches finalize.
-    await core.update("t", _step(3, action={"text": "stop"}), finalize=finalize)
-    assert len(seen) == 1
+    # The logic's own (safe) decision is stored with the step: an identical retry gets it until a commit.
+    again = await core.update("t", _step(2, environment={"traffic_light": "red"}))
+    assert again.replayed and again.decision == result.decision
