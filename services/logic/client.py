@@ -9,12 +9,11 @@ from __future__ import annotations
 
 import grpc
 import grpc.aio
-from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 from services.core import tracing
 from services.core.domain import Decision, RuleSetInfo, Step
 from services.core.errors import Conflict
-from services.core.remote import call_with_retry, remote_error
+from services.core.remote import call_with_retry, remote_error, serving
 from services.core.service_auth import client_interceptors
 from services.core.tls import ClientTls, aio_channel
 from services.core.wire import rules_from_proto
@@ -79,13 +78,7 @@ class GrpcLogicClient:
         return bool(response.reset)
 
     async def ready(self) -> bool:
-        try:
-            response = await health_pb2_grpc.HealthStub(self._channel).Check(  # type: ignore[attr-defined]
-                health_pb2.HealthCheckRequest(service=SERVICE_NAME), timeout=self.timeout_s
-            )
-        except grpc.aio.AioRpcError:
-            return False
-        return bool(response.status == health_pb2.HealthCheckResponse.SERVING)
+        return await serving(self._channel, SERVICE_NAME, self.timeout_s)
 
     async def rules(self) -> RuleSetInfo:
         """The rule set the logic service decides with."""
