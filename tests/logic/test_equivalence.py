@@ -1,0 +1,99 @@
+"""The logic decides exactly as recorded: every marginal bit for bit, every cue, constraint and 'because' text.
+
+``tests/logic/fixtures/equivalence.json`` holds steps of highway-env sessions and of hand-made variants (no ids,
+no velocities, a curved path, a junction, a horizon, boxes only, no ego speed), the rules and settings they were
+decided with, and what the logic decided before its hot path was compiled and reworked (written by
+``python -m bench.logic_equivalence fixture``; the full harness in bench/logic_equivalence.py runs tens of
+thousands of steps). Both builds are held to it: the modules as imported here (compiled where the extension is
+built) and their pure-Python source, in a process of its own.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from bench.logic_equivalence import first_difference, flat, record_sessions
+from services.logic.native import compiled_modules
+
+ROOT = Path(__file__).resolve().parents[2]
+FIXTURE = Path(__file__).parent / "fixtures" / "equivalence.json"
+
+_PURE = """
+import json, sys
+from services.logic.native import use_pure_python, compiled_modules
+use_pure_python()
+from bench.logic_equivalence import flat, record_sessions
+fixture = json.load(open(sys.argv[1], encoding="utf-8"))
+got = flat(record_sessions(fixture["sessions"], fixture["rules"], "equivalence.mln", fixture["settings"]))
+json.dump({"compiled": compiled_modules(), "got": got}, sys.stdout)
+"""
+
+
+@pytest.fixture(scope="module")
+def fixture() -> dict[str, Any]:
+    data: dict[str, Any] = json.loads(FIXTURE.read_text(encoding="utf-8"))
+    return data
+
+
+def _differences(expected: list[dict[str, Any]], got: list[dict[str, Any]]) -> list[str]:
+    assert len(got) == len(expected)
+    out = []
+    for e, g in zip(expected, got, strict=True):
+        d = first_difference(e, g, f"{e['session']}/{e['config']}/seq {e['seq']}")
+        if d is not None:
+            out.append(d)
+    return out
+
+
+def test_the_fixture_covers_what_it_should(fixture: dict[str, Any]) -> None:
+    expected = fixture["expected"]
+    names = {s["name"].split("-")[0] for s in fixture["sessions"]}
+    assert {"highway", "merge", "roundabout", "intersection", "bench"} <= names
+    assert {e["config"] for e in expected} == {"n4", "n1", "n4-nophysics"}
+    # Violations and physics explanations occur, so their texts and numbers are held to it too.
+    assert any(e["decision"]["violation"] for e in expected)
+    assert any(e["decision"]["violated"] and e["decision"]["violated"][0]["because"] for e in expected)
+    assert any(key.startswith("numbers:") for e in expected for key in e["explained"])
+
+
+def test_decisions_as_recorded(fixture: dict[str, Any]) -> None:
+    got = flat(record_sessions(fixture["sessions"], fixture["rules"], "equivalence.mln", fixture["settings"]))
+    assert _differences(fixture["expected"], got) == []
+
+
+def test_the_pure_python_source_decides_as_recorded(fixture: dict[str, Any]) -> None:
+    if not any(compiled_modules().values()):
+        pytest.skip("the extension is not built: the test above ran the pure-Python modules")
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    done = subprocess.run(
+        [sys.executable, "-c", _PURE, str(FIXTURE)],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr[-4000:]
+    result = json.loads(done.stdout)
+    assert not any(result["compiled"].values())
+    assert _differences(fixture["expected"], result["got"]) == []
+
+
+def test_a_changed_result_is_caught(fixture: dict[str, Any]) -> None:
+    """The comparison is bit for bit: one ulp in one marginal is a difference."""
+    got = flat(
+        record_sessions(fixture["sessions"][:1], fixture["rules"], "equivalence.mln", fixture["settings"])
+    )
+    expected = [e for e in fixture["expected"] if e["session"] == fixture["sessions"][0]["name"]]
+    assert _differences(expected, got) == []
+    marginal = float.fromhex(got[0]["marginals"][0])
+    got[0]["marginals"][0] = float.hex(float.__add__(marginal, marginal * 2.0**-52 or 5e-324))
+    assert len(_differences(expected, got)) == 1
