@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
+from typing import Final
 
 import numpy as np
 import numpy.typing as npt
@@ -15,37 +16,46 @@ from services.logic import rss
 from services.logic import vocabulary as vocab
 from services.logic.settings import LogicSettings
 
-_REGION_INDEX = {r: i for i, r in enumerate(vocab.REGIONS)}
-_CLASS_INDEX = {c: i for i, c in enumerate(vocab.CLASSES)}
-_CUE = vocab.CUE_BIT
-# Module constants: the hot path avoids dict lookups.
-_EXISTS, _NEAR, _ADJACENT = _CUE["exists"], _CUE["near"], _CUE["adjacent"]
-_APPROACHING, _CLOSING_FAST, _AWAY = _CUE["approaching"], _CUE["closing_fast"], _CUE["away"]
-_L2R = _CUE["crossing_left_to_right"] | _CUE["crossing"]
-_R2L = _CUE["crossing_right_to_left"] | _CUE["crossing"]
-_CUTTING_IN, _STATIC = _CUE["cutting_in"], _CUE["static"]
-_IN_PATH, _NEAR_PATH, _CONFLICT, _SOON = _CUE["in_path"], _CUE["near_path"], _CUE["conflict"], _CUE["soon"]
-_RSS_UNSAFE, _SHORT_HEADWAY, _UNKNOWN_MOTION, _CLEARING = (
-    _CUE["rss_unsafe"],
-    _CUE["short_headway"],
-    _CUE["unknown_motion"],
-    _CUE["clearing"],
-)
-_UNSAFE_ACTION = (
-    _CUE["unsafe_accelerate"],
-    _CUE["unsafe_keep"],
-    _CUE["unsafe_decelerate"],
-    _CUE["unsafe_stop"],
-)
-_ANY_UNSAFE_ACTION = _UNSAFE_ACTION[0] | _UNSAFE_ACTION[1] | _UNSAFE_ACTION[2] | _UNSAFE_ACTION[3]
-_NO_MARGINS = (0.0, 0.0, 0.0, 0.0)  # no hysteresis: no action was unsafe for the track a step ago
-_UNSAFE_LANE_CHANGE = {1: _CUE["unsafe_lane_change_left"], -1: _CUE["unsafe_lane_change_right"]}
-_ESCAPE = {1: _CUE["escape_left"], -1: _CUE["escape_right"]}
+_REGION_INDEX: Final = {r: i for i, r in enumerate(vocab.REGIONS)}
+_CLASS_INDEX: Final = {c: i for i, c in enumerate(vocab.CLASSES)}
+_CUE: Final = vocab.CUE_BIT
+# Module constants: the hot path avoids dict lookups. (Final: compiled, they are read as C constants rather than
+# looked up in the module's namespace.)
+_EXISTS: Final = _CUE["exists"]
+_NEAR: Final = _CUE["near"]
+_ADJACENT: Final = _CUE["adjacent"]
+_APPROACHING: Final = _CUE["approaching"]
+_CLOSING_FAST: Final = _CUE["closing_fast"]
+_AWAY: Final = _CUE["away"]
+_L2R: Final = _CUE["crossing_left_to_right"] | _CUE["crossing"]
+_R2L: Final = _CUE["crossing_right_to_left"] | _CUE["crossing"]
+_CUTTING_IN: Final = _CUE["cutting_in"]
+_STATIC: Final = _CUE["static"]
+_IN_PATH: Final = _CUE["in_path"]
+_NEAR_PATH: Final = _CUE["near_path"]
+_CONFLICT: Final = _CUE["conflict"]
+_SOON: Final = _CUE["soon"]
+_RSS_UNSAFE: Final = _CUE["rss_unsafe"]
+_SHORT_HEADWAY: Final = _CUE["short_headway"]
+_UNKNOWN_MOTION: Final = _CUE["unknown_motion"]
+_CLEARING: Final = _CUE["clearing"]
+_UNSAFE_ACCELERATE: Final = _CUE["unsafe_accelerate"]
+_UNSAFE_KEEP: Final = _CUE["unsafe_keep"]
+_UNSAFE_DECELERATE: Final = _CUE["unsafe_decelerate"]
+_UNSAFE_STOP: Final = _CUE["unsafe_stop"]
+_ANY_UNSAFE_ACTION: Final = _UNSAFE_ACCELERATE | _UNSAFE_KEEP | _UNSAFE_DECELERATE | _UNSAFE_STOP
+_NO_MARGINS: Final = (0.0, 0.0, 0.0, 0.0)  # no hysteresis: no action was unsafe for the track a step ago
+_UNSAFE_LANE_CHANGE_LEFT: Final = _CUE["unsafe_lane_change_left"]
+_UNSAFE_LANE_CHANGE_RIGHT: Final = _CUE["unsafe_lane_change_right"]
+_ESCAPE_LEFT: Final = _CUE["escape_left"]
+_ESCAPE_RIGHT: Final = _CUE["escape_right"]
 # A lane beside the ego's is known to be there when a vehicle is seen in it within this range along the path.
-LANE_EVIDENCE_RANGE_M = 100.0
-_VEHICLE_INDICES = frozenset(vocab.CLASSES.index(c) for c in VEHICLE_CLASSES)
-_ACTION_NAMES = ("accelerate", "keep", "decelerate", "stop")
-_VRU = frozenset({vocab.CLASSES.index(EntityClass.PEDESTRIAN), vocab.CLASSES.index(EntityClass.CYCLIST)})
+LANE_EVIDENCE_RANGE_M: Final = 100.0
+_VEHICLE_INDICES: Final = frozenset(vocab.CLASSES.index(c) for c in VEHICLE_CLASSES)
+_ACTION_NAMES: Final = ("accelerate", "keep", "decelerate", "stop")
+_VRU: Final = frozenset(
+    {vocab.CLASSES.index(EntityClass.PEDESTRIAN), vocab.CLASSES.index(EntityClass.CYCLIST)}
+)
 
 # Path cues. The ego path is the step's ``ego.path`` (a polyline in the ego frame), else the straight line ahead;
 # an entity's path coordinates are (s, d): arc length along the path from the ego, signed offset (left > 0).
@@ -59,39 +69,75 @@ _VRU = frozenset({vocab.CLASSES.index(EntityClass.PEDESTRIAN), vocab.CLASSES.ind
 #   speed / BRAKE_DECEL + BRAKE_LEAD_S, capped at PATH_HORIZON_S: a slow ego may still creep up to a crossing
 #   and wait before it. Only for entities ahead of the ego (x > 0).
 # - soon: time to collision (range / closing speed) within twice the TTC threshold.
-PATH_HORIZON_S = 4.0
+PATH_HORIZON_S: Final = 4.0
 """How far ahead in time conflicts are looked for."""
-PATH_STEP_S = 0.25
+PATH_STEP_S: Final = 0.25
 """Time step of the conflict prediction."""
-PATH_ACCEL = 2.5
+PATH_ACCEL: Final = 2.5
 """Acceleration (m/s^2) of an ego that speeds up: the far end of where it may be, going on."""
-BRAKE_DECEL = 3.0
+BRAKE_DECEL: Final = 3.0
 """Comfortable braking (m/s^2) that sets when a conflict ahead calls for braking."""
-BRAKE_LEAD_S = 2.0
+BRAKE_LEAD_S: Final = 2.0
 """Margin (s) on top of the braking time: reaction, the decision period, a safety margin."""
-CONFLICT_AHEAD_M = 6.0
+CONFLICT_AHEAD_M: Final = 6.0
 """How far ahead of the ego's reference point an entity in its corridor counts as meeting it."""
-CONFLICT_BEHIND_M = 6.0
+CONFLICT_BEHIND_M: Final = 6.0
 """How far behind the ego's reference point (its body, and a margin) an entity in its corridor still meets it."""
-_TIMES = np.arange(0.0, PATH_HORIZON_S + 1e-9, PATH_STEP_S)
+_TIMES: Final = np.arange(0.0, PATH_HORIZON_S + 1e-9, PATH_STEP_S)
 
 
-@dataclass(frozen=True, slots=True)
 class Observed:
-    """One entity (a track) as seen at one step: what the logic needs of it later, in compact form."""
+    """One entity (a track) as seen at one step: what the logic needs of it later, in compact form.
 
-    track: str
-    region: int  # index into vocabulary.REGIONS
-    cls: int  # index into vocabulary.CLASSES
-    cues: int  # bits of vocabulary.CUES
-    x: float | None = None
-    y: float | None = None
-    ttc: float | None = None
-    box: tuple[float, float, float, float] | None = None
+    A value: never changed once built (compared and hashed by its fields). A plain class rather than a frozen
+    dataclass because every entity of every step builds one (two with physics cues): mypyc compiles an
+    ``__init__`` written out to native code, while a dataclass's generated one stays interpreted and a frozen
+    one sets each field through ``object.__setattr__``."""
+
+    __slots__ = ("track", "region", "cls", "cues", "x", "y", "ttc", "box")
+
+    def __init__(
+        self,
+        track: str,
+        region: int,  # index into vocabulary.REGIONS
+        cls: int,  # index into vocabulary.CLASSES
+        cues: int,  # bits of vocabulary.CUES
+        x: float | None = None,
+        y: float | None = None,
+        ttc: float | None = None,
+        box: tuple[float, float, float, float] | None = None,
+    ) -> None:
+        self.track = track
+        self.region = region
+        self.cls = cls
+        self.cues = cues
+        self.x = x
+        self.y = y
+        self.ttc = ttc
+        self.box = box
 
     @property
     def signature(self) -> tuple[int, int, int]:
         return (self.region, self.cls, self.cues)
+
+    def _key(
+        self,
+    ) -> tuple[
+        str, int, int, int, float | None, float | None, float | None, tuple[float, float, float, float] | None
+    ]:
+        return (self.track, self.region, self.cls, self.cues, self.x, self.y, self.ttc, self.box)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Observed) and self._key() == other._key()
+
+    def __hash__(self) -> int:
+        return hash(self._key())
+
+    def __repr__(self) -> str:
+        return (
+            f"Observed(track={self.track!r}, region={self.region!r}, cls={self.cls!r}, cues={self.cues!r}, "
+            f"x={self.x!r}, y={self.y!r}, ttc={self.ttc!r}, box={self.box!r})"
+        )
 
 
 @dataclass(frozen=True, slots=True)
@@ -136,6 +182,7 @@ _BODIES: dict[EntityClass, rss.Body] = {
     EntityClass.PEDESTRIAN: rss.Body(0.3, 0.3),
 }
 _POINT = rss.Body(0.3, 0.3)
+_KINEMATICS_MEMO: Final = 4096  # ego speeds kept per Physics object
 
 
 @dataclass(frozen=True, slots=True)
@@ -149,10 +196,21 @@ class Physics:
     release_margin_s: float
     headway_min_s: float
     horizon_s: float = 0.5
+    # The memo of kinematics(): per ego speed, for this object's parameters and horizon (not copied by replace).
+    _kinematics: dict[float, rss.EgoKinematics] = field(
+        default_factory=dict, init=False, repr=False, compare=False, hash=False
+    )
 
     def kinematics(self, ego_speed: float) -> rss.EgoKinematics:
-        """The ego's motion under each action over this horizon (memoised: speeds repeat from step to step)."""
-        return _kinematics(ego_speed, self.horizon_s, self.params)
+        """The ego's motion under each action over this horizon (memoised: speeds repeat from step to step; a
+        dict on the object rather than an lru_cache keyed by the parameters, whose hash is worked out in Python
+        every call)."""
+        kin = self._kinematics.get(ego_speed)
+        if kin is None:
+            if len(self._kinematics) >= _KINEMATICS_MEMO:
+                self._kinematics.clear()
+            kin = self._kinematics[ego_speed] = rss.ego_kinematics(ego_speed, self.horizon_s, self.params)
+        return kin
 
     @staticmethod
     def from_settings(s: LogicSettings) -> Physics:
@@ -187,11 +245,6 @@ class Physics:
             s.headway_min_s,
             s.default_horizon_s,
         )
-
-
-@lru_cache(maxsize=4096)
-def _kinematics(ego_speed: float, horizon_s: float, params: rss.RssParameters) -> rss.EgoKinematics:
-    return rss.ego_kinematics(ego_speed, horizon_s, params)
 
 
 def region_of(x: float, y: float, t: CueThresholds) -> Region:
@@ -391,7 +444,6 @@ def with_physics(
     lane_width = 2.0 * t.lane_half_width
     # Per-step constants of the lane-change test below (the same values as written out per entity).
     own_lane_edge, lane_change_reach = 0.5 * lane_width, 2.5 * lane_width
-    longitudinal_check, lane_change_unsafe = rss.longitudinal_check, rss.lane_change_unsafe
     out = list(observed)
     verdicts: dict[
         str, tuple[rss.LongitudinalVerdict | None, tuple[float, float] | None, tuple[float, float] | None]
@@ -405,21 +457,21 @@ def with_physics(
         prev = previous_cues[i]
         margins = (
             (
-                (release if prev & _UNSAFE_ACTION[0] else 0.0),
-                (release if prev & _UNSAFE_ACTION[1] else 0.0),
-                (release if prev & _UNSAFE_ACTION[2] else 0.0),
-                (release if prev & _UNSAFE_ACTION[3] else 0.0),
+                (release if prev & _UNSAFE_ACCELERATE else 0.0),
+                (release if prev & _UNSAFE_KEEP else 0.0),
+                (release if prev & _UNSAFE_DECELERATE else 0.0),
+                (release if prev & _UNSAFE_STOP else 0.0),
             )
             if prev & _ANY_UNSAFE_ACTION
             else _NO_MARGINS
         )
         bits = 0
-        lead = longitudinal_check(kin, m, body, ego_body, p, margins) if m.s > 0.0 else None
+        lead = rss.longitudinal_check(kin, m, body, ego_body, p, margins) if m.s > 0.0 else None
         own_motion = True  # the verdict rests on the entity's own motion, not on a predicted conflict point
         if not committed and o.cues & _CONFLICT and (o.cls in _VRU or not o.cues & _IN_PATH):
             # On its predicted course it will be in the ego's corridor: judged there, with its speed along it.
             on_path = rss.Relative(m.s, 0.0, max(m.vs, 0.0), 0.0)
-            point = longitudinal_check(kin, on_path, body, ego_body, p, margins, True)
+            point = rss.longitudinal_check(kin, on_path, body, ego_body, p, margins, True)
             if point is not None:
                 own_motion = False
                 if lead is None or point.gap_m - point.minimum_now_m < lead.gap_m - lead.minimum_now_m:
@@ -431,9 +483,9 @@ def with_physics(
                 bits |= _RSS_UNSAFE
             accelerate, keep, decelerate, stop = lead.unsafe
             if accelerate:
-                bits |= _UNSAFE_ACTION[0]
+                bits |= _UNSAFE_ACCELERATE
             if keep:
-                bits |= _UNSAFE_ACTION[1]
+                bits |= _UNSAFE_KEEP
                 if own_motion:
                     # Keeping straight on is unsafe for this entity on its own motion: is a lane change a way
                     # out?
@@ -441,22 +493,22 @@ def with_physics(
                         lanes = _lanes_seen(observed, motions, lane_width)
                     for way in lanes:
                         if rss.lane_change_escape(kin, m, body, ego_body, way, lane_width, p):
-                            bits |= _ESCAPE[way]
+                            bits |= _ESCAPE_LEFT if way > 0 else _ESCAPE_RIGHT
             if decelerate:
-                bits |= _UNSAFE_ACTION[2]
+                bits |= _UNSAFE_DECELERATE
             if stop:
-                bits |= _UNSAFE_ACTION[3]
+                bits |= _UNSAFE_STOP
             if rss.time_headway(lead.gap_m, ego_speed) < headway_min and abs(m.d) < lane_width:
                 bits |= _SHORT_HEADWAY
         d = m.d
         side = 1 if d > 0.0 else -1
         hit = (
-            lane_change_unsafe(kin, m, body, ego_body, side, lane_width, p)
+            rss.lane_change_unsafe(kin, m, body, ego_body, side, lane_width, p)
             if d * side >= own_lane_edge - body.half_width and abs(d) < lane_change_reach
             else None
         )
         if hit is not None:
-            bits |= _UNSAFE_LANE_CHANGE[side]
+            bits |= _UNSAFE_LANE_CHANGE_LEFT if side > 0 else _UNSAFE_LANE_CHANGE_RIGHT
         if bits and rss.clearing(kin, m, body, ego_body):
             bits |= _CLEARING
         if bits:

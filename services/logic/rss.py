@@ -34,10 +34,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Final
 
 # How many points of the horizon are checked (its end included): the gap of two constant-acceleration motions
 # minus a smooth minimum has one extremum at most, so a few points find a violation that only occurs inside.
-_SAMPLES = 4
+_SAMPLES: Final = 4
 
 
 @dataclass(frozen=True, slots=True)
@@ -103,27 +104,75 @@ class Body:
     half_width: float
 
 
-@dataclass(frozen=True, slots=True)
 class Relative:
     """An entity relative to the ego along the ego's path: ``s`` ahead (m, centre or nearest point as
-    configured), ``d`` to the left, and its ground velocity along (``vs``) and across (``vd``) the path."""
+    configured), ``d`` to the left, and its ground velocity along (``vs``) and across (``vd``) the path.
 
-    s: float
-    d: float
-    vs: float
-    vd: float
+    A value: never changed once built. A plain class rather than a frozen dataclass because one is built for
+    every entity of every step: mypyc compiles an ``__init__`` written out to native code, while a dataclass's
+    generated one stays interpreted (and a frozen one sets each field through ``object.__setattr__``)."""
+
+    __slots__ = ("s", "d", "vs", "vd")
+
+    def __init__(self, s: float, d: float, vs: float, vd: float) -> None:
+        self.s = s
+        self.d = d
+        self.vs = vs
+        self.vd = vd
+
+    def _key(self) -> tuple[float, float, float, float]:
+        return (self.s, self.d, self.vs, self.vd)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Relative) and self._key() == other._key()
+
+    def __hash__(self) -> int:
+        return hash(self._key())
+
+    def __repr__(self) -> str:
+        return f"Relative(s={self.s!r}, d={self.d!r}, vs={self.vs!r}, vd={self.vd!r})"
 
 
-@dataclass(frozen=True, slots=True)
 class LongitudinalVerdict:
-    """The gap to an entity ahead and, per candidate longitudinal action, whether its horizon is unsafe."""
+    """The gap to an entity ahead and, per candidate longitudinal action, whether its horizon is unsafe.
 
-    gap_m: float
-    minimum_now_m: float
-    unsafe_now: bool
-    unsafe: tuple[bool, bool, bool, bool]  # accelerate, keep, decelerate, stop
-    worst: tuple[tuple[float, float], ...]  # per action: (gap, RSS minimum) at its most critical time
-    horizon_s: float
+    A value, never changed once built; a plain class for the reason given at :class:`Relative`."""
+
+    __slots__ = ("gap_m", "minimum_now_m", "unsafe_now", "unsafe", "worst", "horizon_s")
+
+    def __init__(
+        self,
+        gap_m: float,
+        minimum_now_m: float,
+        unsafe_now: bool,
+        unsafe: tuple[bool, bool, bool, bool],  # accelerate, keep, decelerate, stop
+        worst: tuple[tuple[float, float], ...],  # per action: (gap, RSS minimum) at its most critical time
+        horizon_s: float,
+    ) -> None:
+        self.gap_m = gap_m
+        self.minimum_now_m = minimum_now_m
+        self.unsafe_now = unsafe_now
+        self.unsafe = unsafe
+        self.worst = worst
+        self.horizon_s = horizon_s
+
+    def _key(
+        self,
+    ) -> tuple[float, float, bool, tuple[bool, bool, bool, bool], tuple[tuple[float, float], ...], float]:
+        return (self.gap_m, self.minimum_now_m, self.unsafe_now, self.unsafe, self.worst, self.horizon_s)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, LongitudinalVerdict) and self._key() == other._key()
+
+    def __hash__(self) -> int:
+        return hash(self._key())
+
+    def __repr__(self) -> str:
+        return (
+            f"LongitudinalVerdict(gap_m={self.gap_m!r}, minimum_now_m={self.minimum_now_m!r}, "
+            f"unsafe_now={self.unsafe_now!r}, unsafe={self.unsafe!r}, worst={self.worst!r}, "
+            f"horizon_s={self.horizon_s!r})"
+        )
 
 
 def _ego_motion(v0: float, a: float, t: float) -> tuple[float, float]:
@@ -203,7 +252,7 @@ def ego_kinematics(ego_speed: float, horizon_s: float, p: RssParameters) -> EgoK
     )
 
 
-_NO_MARGINS = (0.0, 0.0, 0.0, 0.0)
+_NO_MARGINS: Final = (0.0, 0.0, 0.0, 0.0)
 
 
 def longitudinal_check(
