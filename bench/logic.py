@@ -2,11 +2,22 @@
 
 Baselines in the same run: the same steps at n=1 (first-order checking, no window), and the cost of validating
 the step's JSON into the domain model (which every transport pays anyway).
+
+``python -m bench.logic compare --baseline PATH`` times this checkout (compiled, and its pure-Python source)
+against another checkout of the code (e.g. a worktree of main), interleaved process by process on the same steps
+(``bench/logic_worker.py``), and writes ``logic_compare.md`` / ``.json``.
 """
 
 from __future__ import annotations
 
+import argparse
+import json
+import os
 import random
+import statistics
+import subprocess
+import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -16,7 +27,10 @@ import orjson
 from bench.common import machine, pin_to_one_core, summary_us, write
 from services.core.domain import Step
 from services.logic.engine import SafetyLogic, StepRecord
+from services.logic.native import compiled_modules
 from services.logic.settings import LogicSettings
+
+ROOT = Path(__file__).resolve().parents[1]
 
 CLASSES = ["car", "car", "truck", "bus", "pedestrian", "cyclist", "motorcycle"]
 LIGHTS = ["green", "green", "red", "yellow", "none"]
@@ -79,9 +93,11 @@ def run(out_dir: Path, *, steps: int = 1000, rounds: int = 11, entities: int = 2
     n1 = SafetyLogic.from_settings(LogicSettings(order=1))
     # The same logic without the physics cues (RSS distances, actions over the horizon): the cost they add.
     no_physics = SafetyLogic.from_settings(LogicSettings(order=4, physics=False))
+    compiled = compiled_modules()
     results: dict[str, Any] = {
         "machine": machine(),
         "pinned_to_one_core": pinned,
+        "compiled": compiled,
         "entities_per_step": entities,
         "n4": summary_us(time_assess(n4, parsed, rounds)),
         "n1_baseline": summary_us(time_assess(n1, parsed, rounds)),
@@ -103,7 +119,8 @@ def run(out_dir: Path, *, steps: int = 1000, rounds: int = 11, entities: int = 2
     md = (
         "# Logic benchmark\n\n"
         f"Machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}; pinned to one core: {pinned}.\n"
-        f"Per step: {entities} entities, shipped rule set, steps of one session with its window.\n\n"
+        f"Per step: {entities} entities, shipped rule set, steps of one session with its window.\n"
+        f"Compiled (mypyc) modules: {_compiled_text(compiled)}.\n\n"
         "| measurement | steps | median µs | p99 µs |\n|---|---|---|---|\n"
         f"| predicates + Z_t + nMLN + check, n=4 | {results['n4']['n']} | {results['n4']['median_us']} | "
         f"{results['n4']['p99_us']} |\n"
@@ -119,3 +136,109 @@ def run(out_dir: Path, *, steps: int = 1000, rounds: int = 11, entities: int = 2
     )
     write(out_dir, "logic", results, md)
     return results
+
+
+def _compiled_text(compiled: dict[str, bool]) -> str:
+    on = [name.rsplit(".", 1)[1] for name, yes in compiled.items() if yes]
+    return ", ".join(on) if on else "none (pure Python)"
+
+
+def _time_tree(tree: Path, steps_path: Path, rounds: int, *, pure: bool = False) -> dict[str, float]:
+    """One worker process on ``tree``'s code: medians (µs) with and without the physics."""
+    command = [sys.executable, str(ROOT / "bench" / "logic_worker.py"), str(steps_path), str(rounds)]
+    if pure:
+        command.append("--pure")
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    done = subprocess.run(command, env=env, cwd=tree, capture_output=True, text=True, check=True)
+    medians: dict[str, float] = json.loads(done.stdout.strip().splitlines()[-1])
+    return medians
+
+
+def compare(
+    out_dir: Path, baseline: Path, *, pairs: int = 6, steps: int = 300, rounds: int = 4, entities: int = 20
+) -> dict[str, Any]:
+    """This checkout (compiled, and pure Python) against ``baseline``'s code, interleaved: each of ``pairs``
+    rounds runs one worker per variant, in rotating order, on the same steps."""
+    variants: dict[str, tuple[Path, bool]] = {
+        "baseline": (baseline.resolve(), False),
+        "this (compiled)": (ROOT, False),
+        "this (pure Python)": (ROOT, True),
+    }
+    runs: dict[str, list[dict[str, float]]] = {name: [] for name in variants}
+    load_before = os.getloadavg()
+    with tempfile.TemporaryDirectory() as tmp:
+        steps_path = Path(tmp) / "steps.jsonl"
+        steps_path.write_bytes(b"\n".join(orjson.dumps(s) for s in make_steps(steps, entities)) + b"\n")
+        names = list(variants)
+        for k in range(pairs):
+            for name in names[k % len(names) :] + names[: k % len(names)]:
+                tree, pure = variants[name]
+                runs[name].append(_time_tree(tree, steps_path, rounds, pure=pure))
+    load_after = os.getloadavg()
+    summary: dict[str, dict[str, float]] = {}
+    for name, rs in runs.items():
+        phys = statistics.median(r["physics"] for r in rs)
+        off = statistics.median(r["no_physics"] for r in rs)
+        summary[name] = {
+            "physics_median_us": round(phys, 2),
+            "no_physics_median_us": round(off, 2),
+            "physics_ratio": round(phys / off, 3),
+            # Paired within each round: the ratio of the two medians of one process, then their median.
+            "physics_ratio_paired": round(statistics.median(r["physics"] / r["no_physics"] for r in rs), 3),
+        }
+    base = summary["baseline"]
+    for name in names[1:]:
+        for key in ("physics_median_us", "no_physics_median_us"):
+            summary[name][f"{key.removesuffix('_median_us')}_vs_baseline"] = round(
+                summary[name][key] / base[key], 3
+            )
+    results: dict[str, Any] = {
+        "machine": machine(),
+        "baseline": str(baseline),
+        "compiled": compiled_modules(),
+        "pairs": pairs,
+        "steps_per_round": steps,
+        "rounds_per_worker": rounds,
+        "load_average_before": [round(x, 2) for x in load_before],
+        "load_average_after": [round(x, 2) for x in load_after],
+        "runs": runs,
+        "summary": summary,
+    }
+    m = results["machine"]
+    lines = [
+        "# Logic benchmark: this checkout against a baseline checkout, interleaved\n",
+        f"Machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}; each worker pinned to one core. "
+        f"Baseline: `{baseline}`. Per worker: {steps} steps of {entities} entities, n=4, {rounds} timed rounds "
+        f"(physics on and off alternating); {pairs} workers per variant in rotating order. Load average "
+        f"{load_before[0]:.2f} before, {load_after[0]:.2f} after (1 min).\n",
+        "| variant | with physics, median µs | without, median µs | physics ratio | ratio, paired | "
+        "with physics vs baseline | without vs baseline |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, row in summary.items():
+        lines.append(
+            f"| {name} | {row['physics_median_us']} | {row['no_physics_median_us']} | {row['physics_ratio']} | "
+            f"{row['physics_ratio_paired']} | {row.get('physics_vs_baseline', 1.0)} | "
+            f"{row.get('no_physics_vs_baseline', 1.0)} |"
+        )
+    write(out_dir, "logic_compare", results, "\n".join(lines) + "\n")
+    return results
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m bench.logic")
+    sub = parser.add_subparsers(dest="command", required=True)
+    c = sub.add_parser("compare", help="this checkout against a baseline checkout, interleaved")
+    c.add_argument("--baseline", type=Path, required=True, help="a checkout of the code to compare against")
+    c.add_argument("--pairs", type=int, default=6)
+    c.add_argument("--steps", type=int, default=300)
+    c.add_argument("--rounds", type=int, default=4)
+    c.add_argument("--out", type=Path, default=ROOT / "bench" / "results")
+    args = parser.parse_args(argv)
+    results = compare(args.out, args.baseline, pairs=args.pairs, steps=args.steps, rounds=args.rounds)
+    print(json.dumps(results["summary"], indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
