@@ -252,7 +252,8 @@ def ego_kinematics(ego_speed: float, horizon_s: float, p: RssParameters) -> EgoK
     )
 
 
-_NO_MARGINS: Final = (0.0, 0.0, 0.0, 0.0)
+# Not Final: a compiled default argument cannot read a Final tuple (mypyc raises NameError at the call).
+_NO_MARGINS = (0.0, 0.0, 0.0, 0.0)
 
 
 def longitudinal_check(
