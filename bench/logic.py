@@ -68,19 +68,29 @@ def make_steps(count: int, entities: int, seed: int = 7) -> list[dict[str, Any]]
 
 
 def time_assess(logic: SafetyLogic, steps: list[Step], rounds: int) -> list[int]:
-    history: list[StepRecord] = []
-    samples: list[int] = []
-    keep = max(1, logic.settings.window_length - 1)
+    """Per-step times (ns) of ``logic`` over ``rounds`` rounds of ``steps`` of one session, the first not counted."""
+    return time_interleaved({"logic": logic}, steps, rounds)["logic"]
+
+
+def time_interleaved(logics: dict[str, SafetyLogic], steps: list[Step], rounds: int) -> dict[str, list[int]]:
+    """:func:`time_assess` for several logics at once, round by round in rotating order, so that a shared
+    machine's load drifts over all of them alike (their ratio is the measurement)."""
+    histories: dict[str, list[StepRecord]] = {name: [] for name in logics}
+    samples: dict[str, list[int]] = {name: [] for name in logics}
+    names = list(logics)
     for r in range(rounds):
-        for step in steps:
-            t0 = time.perf_counter_ns()
-            assessment = logic.assess(step, history)
-            samples.append(time.perf_counter_ns() - t0)
-            history.append(assessment.record)
-            if len(history) > keep:
-                del history[0]
-        if r == 0:
-            samples.clear()  # first round warms the memo caches, as a running server would be
+        for name in names[r % len(names) :] + names[: r % len(names)]:
+            logic, history, out = logics[name], histories[name], samples[name]
+            keep = max(1, logic.settings.window_length - 1)
+            for step in steps:
+                t0 = time.perf_counter_ns()
+                assessment = logic.assess(step, history)
+                elapsed = time.perf_counter_ns() - t0
+                if r > 0:  # the first round warms the memo caches, as a running server would be
+                    out.append(elapsed)
+                history.append(assessment.record)
+                if len(history) > keep:
+                    del history[0]
     return samples
 
 
@@ -99,10 +109,9 @@ def run(out_dir: Path, *, steps: int = 1000, rounds: int = 11, entities: int = 2
         "pinned_to_one_core": pinned,
         "compiled": compiled,
         "entities_per_step": entities,
-        "n4": summary_us(time_assess(n4, parsed, rounds)),
-        "n1_baseline": summary_us(time_assess(n1, parsed, rounds)),
-        "n4_without_physics": summary_us(time_assess(no_physics, parsed, rounds)),
     }
+    timed = time_interleaved({"n4": n4, "n1_baseline": n1, "n4_without_physics": no_physics}, parsed, rounds)
+    results.update({name: summary_us(samples) for name, samples in timed.items()})
     validate: list[int] = []
     for p in payloads * 3:
         t0 = time.perf_counter_ns()
@@ -119,7 +128,8 @@ def run(out_dir: Path, *, steps: int = 1000, rounds: int = 11, entities: int = 2
     md = (
         "# Logic benchmark\n\n"
         f"Machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}; pinned to one core: {pinned}.\n"
-        f"Per step: {entities} entities, shipped rule set, steps of one session with its window.\n"
+        f"Per step: {entities} entities, shipped rule set, steps of one session with its window; the three "
+        "logics timed round by round in rotating order.\n"
         f"Compiled (mypyc) modules: {_compiled_text(compiled)}.\n\n"
         "| measurement | steps | median µs | p99 µs |\n|---|---|---|---|\n"
         f"| predicates + Z_t + nMLN + check, n=4 | {results['n4']['n']} | {results['n4']['median_us']} | "
@@ -177,18 +187,26 @@ def compare(
     load_after = os.getloadavg()
     summary: dict[str, dict[str, float]] = {}
     for name, rs in runs.items():
-        phys = statistics.median(r["physics"] for r in rs)
-        off = statistics.median(r["no_physics"] for r in rs)
-        summary[name] = {
-            "physics_median_us": round(phys, 2),
-            "no_physics_median_us": round(off, 2),
-            "physics_ratio": round(phys / off, 3),
-            # Paired within each round: the ratio of the two medians of one process, then their median.
-            "physics_ratio_paired": round(statistics.median(r["physics"] / r["no_physics"] for r in rs), 3),
-        }
+        row: dict[str, float] = {}
+        for clock in ("", "_cpu"):  # wall time, the worker thread's CPU time
+            phys = statistics.median(r["physics" + clock] for r in rs)
+            off = statistics.median(r["no_physics" + clock] for r in rs)
+            row[f"physics{clock}_median_us"] = round(phys, 2)
+            row[f"no_physics{clock}_median_us"] = round(off, 2)
+            row[f"physics_ratio{clock}"] = round(phys / off, 3)
+            # Paired within each worker: the ratio of its two medians, then the median of those.
+            row[f"physics_ratio{clock}_paired"] = round(
+                statistics.median(r["physics" + clock] / r["no_physics" + clock] for r in rs), 3
+            )
+        summary[name] = row
     base = summary["baseline"]
     for name in names[1:]:
-        for key in ("physics_median_us", "no_physics_median_us"):
+        for key in (
+            "physics_median_us",
+            "no_physics_median_us",
+            "physics_cpu_median_us",
+            "no_physics_cpu_median_us",
+        ):
             summary[name][f"{key.removesuffix('_median_us')}_vs_baseline"] = round(
                 summary[name][key] / base[key], 3
             )
@@ -211,16 +229,17 @@ def compare(
         f"Baseline: `{baseline}`. Per worker: {steps} steps of {entities} entities, n=4, {rounds} timed rounds "
         f"(physics on and off alternating); {pairs} workers per variant in rotating order. Load average "
         f"{load_before[0]:.2f} before, {load_after[0]:.2f} after (1 min).\n",
-        "| variant | with physics, median µs | without, median µs | physics ratio | ratio, paired | "
+        "| variant | clock | with physics, median µs | without, median µs | physics ratio | ratio, paired | "
         "with physics vs baseline | without vs baseline |",
-        "|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for name, row in summary.items():
-        lines.append(
-            f"| {name} | {row['physics_median_us']} | {row['no_physics_median_us']} | {row['physics_ratio']} | "
-            f"{row['physics_ratio_paired']} | {row.get('physics_vs_baseline', 1.0)} | "
-            f"{row.get('no_physics_vs_baseline', 1.0)} |"
-        )
+        for clock, label in (("", "wall"), ("_cpu", "CPU")):
+            lines.append(
+                f"| {name} | {label} | {row[f'physics{clock}_median_us']} | {row[f'no_physics{clock}_median_us']} | "
+                f"{row[f'physics_ratio{clock}']} | {row[f'physics_ratio{clock}_paired']} | "
+                f"{row.get(f'physics{clock}_vs_baseline', 1.0)} | {row.get(f'no_physics{clock}_vs_baseline', 1.0)} |"
+            )
     write(out_dir, "logic_compare", results, "\n".join(lines) + "\n")
     return results
 
