@@ -102,3 +102,15 @@ def worst_cost(
     worst = min(table[f"{t}/{config}"][f"{key}_to_{baseline}"] for t in transports)
     cpu_worst = max(table[f"{t}/{config}"][f"cpu_ratio_to_{baseline}"] for t in transports)
     return round(1.0 - worst, 3), round(1.0 - 1.0 / cpu_worst, 3)
+
+
+def baseline_tree(baseline: Path, into: Path) -> Path:
+    """A source tree under ``into`` that imports ``baseline``'s services (e.g. a worktree of main) with this
+    tree's benchmark code, so one run measures both servers side by side with the same driver and stages."""
+    here = Path(__file__).resolve().parents[1]
+    into.mkdir(parents=True, exist_ok=True)
+    for name, source in (("services", baseline), ("bench", here), ("tests", here), ("models", here)):
+        link = into / name
+        if not link.exists():
+            link.symlink_to((source / name).resolve(), target_is_directory=True)
+    return into

@@ -525,19 +525,23 @@ class _Server:
         env: dict[str, str] | None = None,
         ca: Path | None = None,
         client: tuple[Path, Path] | None = None,
+        module: str = "bench.gateway",
+        root: Path = ROOT,
     ) -> None:
         """``env``: more GUARDAD_ settings for the server (e.g. the Redis mode and its nodes); ``ca`` and
-        ``client``: the server speaks TLS (readiness is then checked over HTTPS, mutual with ``client``)."""
+        ``client``: the server speaks TLS (readiness is then checked over HTTPS, mutual with ``client``);
+        ``module``: whose ``serve`` command runs it; ``root``: the source tree it imports (another tree's
+        services for a side-by-side run, see :func:`bench.common.baseline_tree`)."""
         from tests.redis_server import free_port
 
         self.port, self.grpc_port = free_port(), free_port()
-        argv = [sys.executable, "-m", "bench.gateway", "serve", "--port", str(self.port)]
+        argv = [sys.executable, "-m", module, "serve", "--port", str(self.port)]
         argv += ["--grpc-port", str(self.grpc_port), *args]
         self.log = log.open("ab")
         self.ca, self.client = ca, client
-        env = {**os.environ, **(env or {}), "PYTHONPATH": str(ROOT)}
+        env = {**os.environ, **(env or {}), "PYTHONPATH": str(root)}
         self.proc = subprocess.Popen(
-            argv, cwd=ROOT, env=env, stdout=self.log, stderr=self.log, preexec_fn=_pinned(cpus)
+            argv, cwd=root, env=env, stdout=self.log, stderr=self.log, preexec_fn=_pinned(cpus)
         )
         self._wait()
 

@@ -1,0 +1,403 @@
+"""The per-stage CPU budget of one decision: how many microseconds of server CPU each stage takes, on REST,
+gRPC unary and gRPC StreamSession, with Redis, auth and the inspector on (the gateway benchmark's workload).
+
+A deterministic measure, not a sampling profile: the server process (started as the gateway benchmark starts
+it, pinned to one core) has each stage's entry points wrapped with a CPU clock (``time.thread_time_ns``).
+A coroutine is timed per resumption (each ``send`` into it), so the time it spends suspended on Redis or
+the network is not counted, nor is the other requests' work that runs meanwhile; nested stages are charged
+exclusively (an inner stage's time is taken out of the outer one's). After N decisions at saturation, each
+stage's total over N is its cost per decision; ``transport`` is the process's whole CPU time (every
+thread: uvicorn, grpc's poller, the event loop itself) less the named stages. The clocks' own cost is
+measured in the server (a calibration loop) and reported, not hidden.
+
+    python -m bench budget                      # writes bench/results/budget.{json,md}
+    python -m bench.budget --baseline /work/main   # also another tree's server, side by side in one run
+    python -m bench.budget serve --counters F ...  # (internal) the instrumented server process
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import importlib
+import inspect
+import json
+import os
+import signal
+import sys
+import tempfile
+import time
+from collections.abc import Awaitable, Callable, Generator
+from pathlib import Path
+from typing import Any
+
+from bench.common import baseline_tree, machine, write
+
+STAGES = (
+    "transport",
+    "auth",
+    "request validation",
+    "tracking",
+    "grounding",
+    "inference",
+    "violation check",
+    "revision",
+    "store",
+    "orchestration",
+    "inspector record",
+    "response encoding",
+)
+"""The rows of the budget, in the order of a decision."""
+
+TARGETS: tuple[tuple[str, str], ...] = (
+    ("auth", "services.gateway.auth:ApiKeyAuth.tenant"),
+    # REST on FastAPI's route: the body's JSON parse and the dependency solving (header + body validation).
+    ("request validation", "starlette.requests:Request.json"),
+    ("request validation", "fastapi.routing:solve_dependencies"),
+    ("request validation", "services.gateway.schema:CheckRequest.as_input"),
+    ("request validation", "services.gateway.rest_hot:parse_check"),
+    ("request validation", "services.gateway.grpc_service:input_from_proto"),
+    ("tracking", "services.logic.tracking:Tracker.associate"),
+    ("grounding", "services.logic.engine:SafetyLogic._ground"),
+    ("grounding", "services.logic.mln:CompiledMLN.current_z"),
+    ("inference", "services.logic.mln:CompiledMLN.infer"),
+    # What assess does besides grounding and inference: activation, allowed sets, the action's check (δ_t),
+    # and the decision built from it.
+    ("violation check", "services.logic.engine:SafetyLogic.assess"),
+    ("violation check", "services.logic.core:conservative_decision"),
+    ("revision", "services.gateway.core:GatewayCore._revise"),
+    # The window: the step's and decision's encodings, the record, the window cache, the Redis round trips.
+    ("store", "services.logic.core:LogicCore.update"),
+    ("store", "services.logic.store.redis:RedisWindowStore.read"),
+    ("store", "services.logic.store.redis:RedisWindowStore.append"),
+    ("orchestration", "services.gateway.core:GatewayCore.check"),
+    ("orchestration", "services.gateway.core:GatewayCore._check"),
+    ("inspector record", "services.gateway.inspector:Inspector.record"),
+    ("inspector record", "services.gateway.inspector:Inspector._drain"),
+    ("response encoding", "services.core.rest:model_response"),
+    ("response encoding", "services.gateway.rest_hot:encode_check"),
+    ("response encoding", "services.gateway.grpc_service:response_to_proto"),
+)
+"""Each stage's entry points, ``module:Class.function``; a stage may have several (one per transport, or
+per code version: an entry point the server's code lacks is listed in the results as absent)."""
+
+TRANSPORTS = ("rest", "grpc", "stream")
+SATURATION_S = 4.0
+
+
+# --- the server side -----------------------------------------------------------------------------------------
+class StageClock:
+    """Exclusive CPU time per stage on the thread that runs the stages (the event loop's)."""
+
+    def __init__(self) -> None:
+        self.total_ns = dict.fromkeys(STAGES, 0)
+        self.calls = dict.fromkeys(STAGES, 0)
+        self._stack: list[list[Any]] = []  # [stage, started_ns, children_ns]
+        self._now = time.thread_time_ns
+
+    def enter(self, stage: str) -> None:
+        self._stack.append([stage, self._now(), 0])
+
+    def leave(self) -> None:
+        stage, started, children = self._stack.pop()
+        elapsed = self._now() - started
+        self.total_ns[stage] += elapsed - children
+        self.calls[stage] += 1
+        if self._stack:
+            self._stack[-1][2] += elapsed
+
+    def timed(self, stage: str, fn: Callable[..., Any]) -> Callable[..., Any]:
+        """``fn`` charged to ``stage``: a coroutine function stays one (``create_task`` needs a coroutine)."""
+        clock = self
+        if _is_coroutine_function(fn):
+
+            async def timed_coroutine(*args: Any, **kwargs: Any) -> Any:
+                return await _Resumptions(clock, stage, fn(*args, **kwargs))
+
+            timed_coroutine.__wrapped__ = fn  # type: ignore[attr-defined]
+            return timed_coroutine
+
+        def timed_call(*args: Any, **kwargs: Any) -> Any:
+            clock.enter(stage)
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                clock.leave()
+
+        timed_call.__wrapped__ = fn  # type: ignore[attr-defined]
+        return timed_call
+
+    def calibrate(self, rounds: int = 20_000) -> float:
+        """The clock's own cost of one timed section (enter + leave around nothing), in ns."""
+        probe = StageClock()
+        started = time.thread_time_ns()
+        for _ in range(rounds):
+            probe.enter("auth")
+            probe.leave()
+        return (time.thread_time_ns() - started) / rounds
+
+
+class _Resumptions:
+    """Awaits a coroutine, charging each resumption of it to a stage (suspended time is not CPU)."""
+
+    __slots__ = ("clock", "stage", "coro")
+
+    def __init__(self, clock: StageClock, stage: str, coro: Awaitable[Any]) -> None:
+        self.clock, self.stage, self.coro = clock, stage, coro
+
+    def __await__(self) -> Generator[Any, Any, Any]:
+        coro: Any = self.coro
+        clock, stage = self.clock, self.stage
+        value: Any = None
+        error: BaseException | None = None
+        while True:
+            clock.enter(stage)
+            try:
+                yielded = coro.send(value) if error is None else coro.throw(error)
+            except StopIteration as done:
+                return done.value
+            finally:
+                clock.leave()
+            try:
+                value, error = (yield yielded), None
+            except GeneratorExit:
+                coro.close()
+                raise
+            except BaseException as exc:  # thrown in (a cancellation): pass it on to the coroutine
+                value, error = None, exc
+
+
+def _is_coroutine_function(fn: Any) -> bool:
+    return inspect.iscoroutinefunction(fn)
+
+
+def instrument(clock: StageClock, targets: tuple[tuple[str, str], ...] = TARGETS) -> list[str]:
+    """Wrap every entry point this code has; returns those it lacks."""
+    absent = []
+    for stage, target in targets:
+        module_name, _, path = target.partition(":")
+        try:
+            owner: Any = importlib.import_module(module_name)
+        except ModuleNotFoundError:
+            absent.append(target)
+            continue
+        *parents, name = path.split(".")
+        for parent in parents:
+            owner = getattr(owner, parent, None)
+        fn = getattr(owner, name, None) if owner is not None else None
+        if fn is None:
+            absent.append(target)
+            continue
+        setattr(owner, name, clock.timed(stage, fn))
+    return absent
+
+
+def serve_main(argv: list[str]) -> int:
+    """The gateway benchmark's server with the stages timed; SIGUSR1 writes the counters to ``--counters``."""
+    parser = argparse.ArgumentParser(prog="python -m bench.budget serve")
+    parser.add_argument("--counters", type=Path, required=True)
+    args, rest = parser.parse_known_args(argv)
+    clock = StageClock()
+    section_ns = clock.calibrate()
+    absent = instrument(clock)
+    snapshots = 0
+
+    def dump(*_: object) -> None:
+        nonlocal snapshots
+        snapshots += 1
+        data = {
+            "snapshot": snapshots,
+            "process_cpu_ns": time.process_time_ns(),
+            "stage_ns": dict(clock.total_ns),
+            "stage_calls": dict(clock.calls),
+            "section_cost_ns": section_ns,
+            "absent": absent,
+        }
+        partial = args.counters.with_suffix(".tmp")
+        partial.write_text(json.dumps(data))
+        partial.replace(args.counters)
+
+    signal.signal(signal.SIGUSR1, dump)
+    from bench import gateway
+
+    return gateway.serve_main(rest)
+
+
+# --- the orchestration ---------------------------------------------------------------------------------------
+def _snapshot(server: Any, counters: Path, number: int) -> dict[str, Any]:
+    os.kill(server.proc.pid, signal.SIGUSR1)
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline:
+        try:
+            data: dict[str, Any] = json.loads(counters.read_text())
+            if data["snapshot"] >= number:
+                return data
+        except (OSError, ValueError):
+            pass
+        time.sleep(0.02)
+    raise RuntimeError("the budget server wrote no counters")
+
+
+def _budget(before: dict[str, Any], after: dict[str, Any], decisions: int) -> dict[str, Any]:
+    per = max(decisions, 1)
+    stages = {s: (after["stage_ns"][s] - before["stage_ns"][s]) / per / 1000.0 for s in STAGES}
+    calls = sum(after["stage_calls"][s] - before["stage_calls"][s] for s in STAGES) / per
+    total = (after["process_cpu_ns"] - before["process_cpu_ns"]) / per / 1000.0
+    stages["transport"] = total - sum(v for s, v in stages.items() if s != "transport")
+    return {
+        "decisions": decisions,
+        "total_us": round(total, 1),
+        "stages_us": {s: round(v, 1) for s, v in stages.items()},
+        "timed_sections_per_decision": round(calls, 1),
+        "clock_cost_us": round(calls * after["section_cost_ns"] / 1000.0, 1),
+    }
+
+
+def measure_tree(root: Path, name: str, *, seconds: float, redis_url: str, prefix: str) -> dict[str, Any]:
+    """One server (``root``'s code) measured on every transport."""
+    from bench.gateway import _cpus, _run_driver, _Server
+
+    server_cpus, driver_cpus = _cpus()
+    work = Path(tempfile.mkdtemp(prefix=f"guardad-budget-{name}-"))
+    counters = work / "counters.json"
+    log = work / "server.log"
+    server = _Server(
+        "--counters",
+        str(counters),
+        "--redis-url",
+        redis_url,
+        "--prefix",
+        prefix,
+        cpus=server_cpus,
+        log=log,
+        module="bench.budget",
+        root=root,
+    )
+    out: dict[str, Any] = {"root": str(root)}
+    number = 0
+    try:
+        for t in TRANSPORTS:
+            tag = f"{name[:4]}{t}{int(time.time() * 1000) % 100000}"
+            _run_driver(server, driver_cpus, transport=t, duration_s=0.5, tag=f"w{tag}")  # warm-up
+            number += 1
+            before = _snapshot(server, counters, number)
+            run = _run_driver(server, driver_cpus, transport=t, duration_s=seconds, tag=f"s{tag}")
+            time.sleep(0.3)  # the inspector's background writes of the last decisions
+            number += 1
+            after = _snapshot(server, counters, number)
+            out[t] = _budget(before, after, run["decisions"]) | {
+                "decisions_per_s": run["achieved_rps"],
+                "errors": run["errors"],
+            }
+        out["absent_entry_points"] = after["absent"]
+    finally:
+        server.stop()
+    return out
+
+
+def measure(*, baseline: Path | None = None, quick: bool = False) -> dict[str, Any]:
+    from tests.redis_server import delete_prefixed, ensure_redis_url, unique_prefix
+
+    seconds = SATURATION_S * (0.25 if quick else 1.0)
+    url = ensure_redis_url()
+    prefix = unique_prefix()
+    results: dict[str, Any] = {
+        "machine": machine(),
+        "load_average_at_start": os.getloadavg(),
+        "workload": "bench.gateway: 8 entities per step, every 10th a red-light violation, 32 in flight, "
+        "Redis windows + inspector history, auth on, server pinned to one core",
+        "seconds_per_transport": seconds,
+        "trees": {},
+    }
+    try:
+        trees = {"this": Path(__file__).resolve().parents[1]}
+        if baseline is not None:
+            trees = {
+                "baseline": baseline_tree(baseline, Path(tempfile.mkdtemp(prefix="guardad-base-")))
+            } | trees
+        for name, root in trees.items():
+            results["trees"][name] = measure_tree(root, name, seconds=seconds, redis_url=url, prefix=prefix)
+    finally:
+        asyncio.run(delete_prefixed(url, prefix))
+    if baseline is not None:
+        results["baseline_source"] = str(baseline)
+    results["load_average_at_end"] = os.getloadavg()
+    return results
+
+
+def _markdown(r: dict[str, Any]) -> str:
+    m = r["machine"]
+    names = list(r["trees"])
+    head = "| stage | " + " | ".join(
+        f"{label} ({n})" if len(names) > 1 else label
+        for n in names
+        for label in ("REST", "gRPC unary", "gRPC stream")
+    )
+    cols = [(n, t) for n in names for t in TRANSPORTS]
+    lines = [head + " |", "|---" * (len(cols) + 1) + "|"]
+    for stage in STAGES:
+        lines.append(
+            f"| {stage} | "
+            + " | ".join(f"{r['trees'][n][t]['stages_us'][stage]:.1f}" for n, t in cols)
+            + " |"
+        )
+    lines.append(
+        "| **total CPU per decision** | "
+        + " | ".join(f"**{r['trees'][n][t]['total_us']:.1f}**" for n, t in cols)
+        + " |"
+    )
+    lines.append(
+        "| of it the clocks' own cost | "
+        + " | ".join(f"{r['trees'][n][t]['clock_cost_us']:.1f}" for n, t in cols)
+        + " |"
+    )
+    lines.append(
+        "| decisions/s (instrumented) | "
+        + " | ".join(f"{r['trees'][n][t]['decisions_per_s']:.0f}" for n, t in cols)
+        + " |"
+    )
+    ratio = ""
+    if "baseline" in r["trees"]:
+        b, t_ = r["trees"]["baseline"], r["trees"]["this"]
+        ratio = "\n\nCPU per decision, this tree / baseline: " + ", ".join(
+            f"{label} {t_[t]['total_us'] / b[t]['total_us']:.2f}"
+            for t, label in zip(TRANSPORTS, ("REST", "gRPC unary", "gRPC stream"), strict=True)
+        )
+        ratio += f" (baseline: {r.get('baseline_source')})."
+    absent = {n: r["trees"][n].get("absent_entry_points", []) for n in names}
+    start, end = r["load_average_at_start"], r["load_average_at_end"]
+    return (
+        "# CPU budget of one decision\n\n"
+        f"Machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}. Load average (1, 5, 15 min) "
+        f"{', '.join(f'{x:.2f}' for x in start)} at the start, {', '.join(f'{x:.2f}' for x in end)} at the end. "
+        f"Workload: {r['workload']}; {r['seconds_per_transport']} s at saturation per transport.\n\n"
+        "Microseconds of server CPU per decision, by stage (each stage's entry points timed with a CPU clock "
+        "per resumption, nested stages charged exclusively; `transport` is the process's whole CPU time — "
+        "HTTP/gRPC, the event loop, every thread — less the named stages; the clocks' own cost is inside the "
+        "stages that run them).\n\n" + "\n".join(lines) + ratio + "\n\nEntry points absent from the code "
+        "measured (its stage is then inside another): "
+        + "; ".join(f"{n}: {', '.join(a) or 'none'}" for n, a in absent.items())
+        + "\n"
+    )
+
+
+def run(out_dir: Path, *, quick: bool = False, baseline: Path | None = None) -> dict[str, Any]:
+    results = measure(baseline=baseline, quick=quick)
+    write(out_dir, "budget", results, _markdown(results))
+    return results
+
+
+def main(argv: list[str]) -> int:
+    if argv and argv[0] == "serve":
+        return serve_main(argv[1:])
+    parser = argparse.ArgumentParser(prog="python -m bench.budget")
+    parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results")
+    parser.add_argument("--quick", action="store_true", help="a quarter of the durations (a smoke run)")
+    parser.add_argument("--baseline", type=Path, help="another source tree (e.g. a worktree of main)")
+    args = parser.parse_args(argv)
+    print(_markdown(run(args.out, quick=args.quick, baseline=args.baseline)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
