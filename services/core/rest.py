@@ -165,6 +165,16 @@ def _openapi_without_422(app: FastAPI) -> Callable[[], dict[str, Any]]:
     return openapi
 
 
+def error_response(exc: GuardError) -> JSONResponse:
+    """The response to an error of the taxonomy (the handler's, and a route's that answers past it)."""
+    headers = None
+    if isinstance(exc, RateLimited) and exc.retry_after_s is not None:
+        headers = {"retry-after": str(max(1, math.ceil(exc.retry_after_s)))}  # whole seconds (RFC 9110)
+    return JSONResponse(
+        {"error": type(exc).__name__, "detail": exc.message}, status_code=exc.status_code, headers=headers
+    )
+
+
 def install_error_handlers(app: FastAPI) -> None:
     """One handler for the taxonomy (status from the error class), one for malformed requests (400) and one
     for the framework's own errors (unreadable body, unknown route), all with an :class:`ErrorBody`;
@@ -172,12 +182,7 @@ def install_error_handlers(app: FastAPI) -> None:
 
     async def guard_error(_: Request, exc: Exception) -> JSONResponse:
         assert isinstance(exc, GuardError)
-        headers = None
-        if isinstance(exc, RateLimited) and exc.retry_after_s is not None:
-            headers = {"retry-after": str(max(1, math.ceil(exc.retry_after_s)))}  # whole seconds (RFC 9110)
-        return JSONResponse(
-            {"error": type(exc).__name__, "detail": exc.message}, status_code=exc.status_code, headers=headers
-        )
+        return error_response(exc)
 
     async def invalid_request(_: Request, exc: Exception) -> JSONResponse:
         assert isinstance(exc, RequestValidationError)
@@ -249,7 +254,7 @@ class BodySizeLimit:
             return
         for name, value in scope.get("headers", ()):
             if name == b"content-length" and value.isdigit() and int(value) > self.limit:
-                await _too_large(send, self.limit)
+                await too_large(send, self.limit)
                 return
         received = 0
         started = refused = False
@@ -264,7 +269,7 @@ class BodySizeLimit:
                     # answer 400), so whatever the app sends after this is dropped.
                     if not started and not refused:
                         refused = True
-                        await _too_large(send, self.limit)
+                        await too_large(send, self.limit)
                     raise _BodyTooLarge
             return message
 
@@ -280,14 +285,15 @@ class BodySizeLimit:
             await self.app(scope, limited, guarded)
         except _BodyTooLarge:
             if not started and not refused:
-                await _too_large(send, self.limit)
+                await too_large(send, self.limit)
 
 
 class _BodyTooLarge(Exception):
     pass
 
 
-async def _too_large(send: Send, limit: int) -> None:
+async def too_large(send: Send, limit: int) -> None:
+    """Answer 413: the request's body is over ``limit`` bytes."""
     body = f'{{"error":"TooLarge","detail":"request body over the {limit}-byte limit"}}'.encode()
     await send(
         {

@@ -2,17 +2,14 @@
 
 from __future__ import annotations
 
-import time
 from typing import Annotated
 
 from fastapi import FastAPI, Header, Path, Response
-from starlette.types import ASGIApp, Message, Receive, Scope, Send
+from fastapi.routing import APIRoute
 
 from services.core.domain import RuleSetInfo
 from services.core.health import DependencyCheck
-from services.core.metrics import http_error_reason
 from services.core.rest import (
-    BodySizeLimit,
     add_docs_routes,
     add_health_routes,
     add_metrics_route,
@@ -22,11 +19,11 @@ from services.core.rest import (
     register_session_id_convertor,
 )
 from services.core.settings import ServerSettings
-from services.core.tracing import TraceContext
 from services.core.workers import reload_every_worker
 from services.gateway.core import GatewayCore
 from services.gateway.inspector_rest import add_inspector_routes
-from services.gateway.metrics import GatewayMetrics
+from services.gateway.rest_edge import GatewayEdge
+from services.gateway.rest_hot import PATH, HotCheck
 from services.gateway.schema import BatchRequest, BatchResponse, CheckRequest, CheckResponse
 
 Authorization = Annotated[str | None, Header(description="Bearer <API key>")]
@@ -42,7 +39,9 @@ RULES_ERRORS = error_responses(401, 403, 503)
 RELOAD_ERRORS = error_responses(400, 401, 403, 409, 413, 503)
 
 
-def create_app(settings: ServerSettings, core: GatewayCore) -> FastAPI:
+def create_app(settings: ServerSettings, core: GatewayCore, *, hot_route: bool = True) -> FastAPI:
+    """The gateway's REST app. ``hot_route=False`` leaves ``POST /v1/guard/check`` to FastAPI's route alone
+    (the tests compare the two answers)."""
     register_session_id_convertor()  # before any route path that uses it is compiled
     app = FastAPI(
         title="GuardAD",
@@ -59,7 +58,9 @@ def create_app(settings: ServerSettings, core: GatewayCore) -> FastAPI:
     )
     add_metrics_route(app, core.metrics.registry, dependencies.refresh)
 
-    @app.post("/v1/guard/check", response_model=CheckResponse, responses=CHECK_ERRORS)
+    # The hot route answers well-formed requests before FastAPI (services.gateway.rest_edge); this one
+    # documents the operation and answers the rest (malformed bodies, other content types).
+    @app.post(PATH, response_model=CheckResponse, responses=CHECK_ERRORS)
     async def check(request: CheckRequest, authorization: Authorization = None) -> Response:
         tenant = core.authenticate(authorization)
         return model_response(await core.check(tenant, request.as_input(core.settings.max_frame_b64_bytes)))
@@ -94,36 +95,12 @@ def create_app(settings: ServerSettings, core: GatewayCore) -> FastAPI:
         return model_response(info)
 
     add_inspector_routes(app, core)
-    app.add_middleware(BodySizeLimit, limit=settings.max_body_bytes)
-    app.add_middleware(RequestMetrics, metrics=core.metrics)
-    app.add_middleware(TraceContext)  # outermost: the request's span covers the rest
+    documented = next(r for r in app.routes if isinstance(r, APIRoute) and r.path == PATH)
+    app.add_middleware(
+        GatewayEdge,
+        metrics=core.metrics,
+        limit=settings.max_body_bytes,
+        hot=HotCheck(core) if hot_route else None,
+        hot_route=documented,
+    )
     return app
-
-
-class RequestMetrics:
-    """Latency of every HTTP request by route template and status (outermost, so 413s are counted too)."""
-
-    def __init__(self, app: ASGIApp, metrics: GatewayMetrics) -> None:
-        self.app, self.metrics = app, metrics
-
-    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http":
-            await self.app(scope, receive, send)
-            return
-        started = time.perf_counter()
-        status = 500
-
-        async def record(message: Message) -> None:
-            nonlocal status
-            if message["type"] == "http.response.start":
-                status = message["status"]
-            await send(message)
-
-        try:
-            await self.app(scope, receive, record)
-        finally:
-            route = scope.get("route")
-            path = getattr(route, "path", None) or "unmatched"
-            self.metrics.requests.labels("rest", path, str(status)).observe(time.perf_counter() - started)
-            if status >= 400:
-                self.metrics.errors.labels("rest", http_error_reason(status)).inc()
