@@ -125,11 +125,11 @@ class GatewayCore:
                     await self._commit(tenant, final)
                 decision = final
         latency["total"] = _ms(started)
-        decision = decision.model_copy(update={"latency_ms": {**decision.latency_ms, **latency}})
-        self._count(decision, latency)
-        if decision.revised:
-            self._audit(tenant, trace_id, decision)
-        response = _respond(decision, trace_id)
+        # One copy of the decision: the response, with the gateway's stage timings merged in.
+        response = _respond(decision, trace_id, {**decision.latency_ms, **latency})
+        self._count(response, latency)
+        if response.revised:
+            self._audit(tenant, trace_id, response)
         if self.inspector is not None:  # after the decision is made; never raises
             await self.inspector.record(
                 tenant,
@@ -323,9 +323,13 @@ def _annotate(response: CheckResponse) -> None:
         )
 
 
-def _respond(decision: Decision, trace_id: str) -> CheckResponse:
-    """The response without re-validating a decision the core built from validated parts (a hot path)."""
-    return CheckResponse.model_construct(**dict(decision), trace_id=trace_id)
+def _respond(decision: Decision, trace_id: str, latency_ms: dict[str, float] | None = None) -> CheckResponse:
+    """The response without re-validating a decision the core built from validated parts (a hot path);
+    ``latency_ms`` replaces the decision's timings."""
+    fields = dict(decision)
+    if latency_ms is not None:
+        fields["latency_ms"] = latency_ms
+    return CheckResponse.model_construct(**fields, trace_id=trace_id)
 
 
 def _ms(started: float) -> float:

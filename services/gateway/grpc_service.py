@@ -46,6 +46,8 @@ def input_from_proto(message: gateway_pb2.CheckRequest, *, where: str = "step") 
     if message.HasField("frame"):
         kind = message.frame.WhichOneof("image")
         frame = getattr(message.frame, kind) if kind else None
+    if not message.HasField("options"):
+        return CheckInput(step, frame)  # the common case: the shared default options, nothing to validate
     o = message.options
     try:
         options = CheckOptions(
