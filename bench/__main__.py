@@ -10,7 +10,7 @@ import os
 import sys
 from pathlib import Path
 
-PARTS = ["logic", "state", "perception", "revision", "gateway", "tls", "failover", "tracing"]
+PARTS = ["logic", "state", "perception", "revision", "gateway", "budget", "tls", "failover", "tracing"]
 BY_NAME_ONLY = ["scaleout"]  # 1, 2 and 4 gateway processes on standalone Redis and a Cluster: ~10 minutes
 
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import gc
 import importlib
 import inspect
 import json
@@ -46,6 +47,7 @@ STAGES = (
     "orchestration",
     "inspector record",
     "response encoding",
+    "garbage collection",
 )
 """The rows of the budget, in the order of a decision."""
 
@@ -87,11 +89,16 @@ SATURATION_S = 4.0
 
 # --- the server side -----------------------------------------------------------------------------------------
 class StageClock:
-    """Exclusive CPU time per stage on the thread that runs the stages (the event loop's)."""
+    """Exclusive CPU time per stage on the thread that runs the stages (the event loop's).
 
-    def __init__(self) -> None:
+    A timed section's own bookkeeping (the clock reads, the stack) falls partly outside its measured span,
+    into the enclosing stage's: ``section_ns`` (calibrated) is taken out of that stage per nested section,
+    so the clocks' cost is reported on its own line instead of inflating the outer stages."""
+
+    def __init__(self, section_ns: float = 0.0) -> None:
         self.total_ns = dict.fromkeys(STAGES, 0)
         self.calls = dict.fromkeys(STAGES, 0)
+        self.section_ns = section_ns
         self._stack: list[list[Any]] = []  # [stage, started_ns, children_ns]
         self._now = time.thread_time_ns
 
@@ -104,7 +111,7 @@ class StageClock:
         self.total_ns[stage] += elapsed - children
         self.calls[stage] += 1
         if self._stack:
-            self._stack[-1][2] += elapsed
+            self._stack[-1][2] += elapsed + self.section_ns
 
     def timed(self, stage: str, fn: Callable[..., Any]) -> Callable[..., Any]:
         """``fn`` charged to ``stage``: a coroutine function stays one (``create_task`` needs a coroutine)."""
@@ -192,14 +199,28 @@ def instrument(clock: StageClock, targets: tuple[tuple[str, str], ...] = TARGETS
     return absent
 
 
+def collect_garbage_under(clock: StageClock) -> None:
+    """Charge the collector's passes to a stage of their own: a pass runs inside whichever stage allocated
+    past the threshold, which it would otherwise inflate (a full pass over a warm server takes milliseconds)."""
+
+    def phase(event: str, _: dict[str, int]) -> None:
+        if event == "start":
+            clock.enter("garbage collection")
+        else:
+            clock.leave()
+
+    gc.callbacks.append(phase)
+
+
 def serve_main(argv: list[str]) -> int:
     """The gateway benchmark's server with the stages timed; SIGUSR1 writes the counters to ``--counters``."""
     parser = argparse.ArgumentParser(prog="python -m bench.budget serve")
     parser.add_argument("--counters", type=Path, required=True)
     args, rest = parser.parse_known_args(argv)
-    clock = StageClock()
-    section_ns = clock.calibrate()
+    section_ns = StageClock().calibrate()
+    clock = StageClock(section_ns)
     absent = instrument(clock)
+    collect_garbage_under(clock)
     snapshots = 0
 
     def dump(*_: object) -> None:
@@ -211,6 +232,8 @@ def serve_main(argv: list[str]) -> int:
             "stage_ns": dict(clock.total_ns),
             "stage_calls": dict(clock.calls),
             "section_cost_ns": section_ns,
+            "gc_collections": [g["collections"] for g in gc.get_stats()],
+            "gc_tracked_objects": len(gc.get_objects()) if snapshots == 1 else None,
             "absent": absent,
         }
         partial = args.counters.with_suffix(".tmp")
@@ -243,13 +266,18 @@ def _budget(before: dict[str, Any], after: dict[str, Any], decisions: int) -> di
     stages = {s: (after["stage_ns"][s] - before["stage_ns"][s]) / per / 1000.0 for s in STAGES}
     calls = sum(after["stage_calls"][s] - before["stage_calls"][s] for s in STAGES) / per
     total = (after["process_cpu_ns"] - before["process_cpu_ns"]) / per / 1000.0
-    stages["transport"] = total - sum(v for s, v in stages.items() if s != "transport")
+    clocks = calls * after["section_cost_ns"] / 1000.0
+    stages["transport"] = total - clocks - sum(v for s, v in stages.items() if s != "transport")
     return {
         "decisions": decisions,
         "total_us": round(total, 1),
         "stages_us": {s: round(v, 1) for s, v in stages.items()},
         "timed_sections_per_decision": round(calls, 1),
-        "clock_cost_us": round(calls * after["section_cost_ns"] / 1000.0, 1),
+        "clock_cost_us": round(clocks, 1),
+        "gc_passes_per_1000_decisions": [
+            round(1000.0 * (a - b) / per, 2)
+            for a, b in zip(after["gc_collections"], before["gc_collections"], strict=True)
+        ],
     }
 
 
@@ -342,13 +370,13 @@ def _markdown(r: dict[str, Any]) -> str:
             + " |"
         )
     lines.append(
-        "| **total CPU per decision** | "
-        + " | ".join(f"**{r['trees'][n][t]['total_us']:.1f}**" for n, t in cols)
+        "| the clocks (this measurement's own cost) | "
+        + " | ".join(f"{r['trees'][n][t]['clock_cost_us']:.1f}" for n, t in cols)
         + " |"
     )
     lines.append(
-        "| of it the clocks' own cost | "
-        + " | ".join(f"{r['trees'][n][t]['clock_cost_us']:.1f}" for n, t in cols)
+        "| **total CPU per decision** | "
+        + " | ".join(f"**{r['trees'][n][t]['total_us']:.1f}**" for n, t in cols)
         + " |"
     )
     lines.append(
@@ -373,8 +401,11 @@ def _markdown(r: dict[str, Any]) -> str:
         f"Workload: {r['workload']}; {r['seconds_per_transport']} s at saturation per transport.\n\n"
         "Microseconds of server CPU per decision, by stage (each stage's entry points timed with a CPU clock "
         "per resumption, nested stages charged exclusively; `transport` is the process's whole CPU time — "
-        "HTTP/gRPC, the event loop, every thread — less the named stages; the clocks' own cost is inside the "
-        "stages that run them).\n\n" + "\n".join(lines) + ratio + "\n\nEntry points absent from the code "
+        "HTTP/gRPC, the event loop, every thread — less the named stages and the clocks' own cost, calibrated in "
+        "the server and shown on its own line; the rows add up to the total).\n\n"
+        + "\n".join(lines)
+        + ratio
+        + "\n\nEntry points absent from the code "
         "measured (its stage is then inside another): "
         + "; ".join(f"{n}: {', '.join(a) or 'none'}" for n, a in absent.items())
         + "\n"

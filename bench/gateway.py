@@ -39,7 +39,7 @@ from typing import Any
 import orjson
 from fastapi import FastAPI, Request, Response
 
-from bench.common import machine, write
+from bench.common import baseline_tree, machine, write
 
 ROOT = Path(__file__).resolve().parents[1]
 API_KEY = "bench-key"
@@ -631,7 +631,41 @@ def _run_driver(server: _Server, cpus: set[int] | None, **spec: Any) -> dict[str
     return out
 
 
-def measure(out_dir: Path, *, quick: bool = False) -> dict[str, Any]:
+def _bare(
+    cpus: tuple[set[int] | None, set[int] | None], seconds: float, tag: str, log: Path
+) -> dict[str, Any]:
+    """The bare ceilings (REST and gRPC) of one fresh bare server."""
+    bare = _Server("--mode", "bare", cpus=cpus[0], log=log)
+    try:
+        return {
+            t: _run_driver(bare, cpus[1], transport=t, duration_s=seconds, tag=f"{tag}{t}")
+            for t in ("rest", "grpc")
+        }
+    finally:
+        bare.stop()
+
+
+def _guard(
+    server: _Server, driver_cpus: set[int] | None, sat_s: float, open_s: float, tag: str
+) -> dict[str, Any]:
+    """Saturation and the fixed loads of one guard server, on every transport."""
+    out: dict[str, Any] = {}
+    for t in ("rest", "grpc", "stream"):
+        _run_driver(server, driver_cpus, transport=t, duration_s=0.5, tag=f"w{tag}{t}")  # warm-up
+        entry: dict[str, Any] = {
+            "saturation": _run_driver(server, driver_cpus, transport=t, duration_s=sat_s, tag=f"s{tag}{t}")
+        }
+        for rate in RATES:
+            entry[f"open_{rate}"] = _run_driver(
+                server, driver_cpus, transport=t, duration_s=open_s, rate=rate, tag=f"o{rate}{tag}{t}"
+            )
+        out[t] = entry
+    return out
+
+
+def measure(out_dir: Path, *, quick: bool = False, baseline: Path | None = None) -> dict[str, Any]:
+    """The whole run; with ``baseline`` (another source tree, e.g. a worktree of main) its guard is measured
+    too, between the same two measurements of the bare ceilings."""
     from tests.redis_server import delete_prefixed, ensure_redis_url, unique_prefix
 
     server_cpus, driver_cpus = _cpus()
@@ -651,32 +685,26 @@ def measure(out_dir: Path, *, quick: bool = False) -> dict[str, Any]:
         "load_average_at_start": os.getloadavg()[0],
     }
     tag = prefix.split("-")[-1].rstrip(":")[:8]
+    cpus = (server_cpus, driver_cpus)
     try:
-        bare = _Server("--mode", "bare", cpus=server_cpus, log=log)
-        try:
-            results["bare"] = {
-                t: _run_driver(bare, driver_cpus, transport=t, duration_s=sat_s, tag=f"b{tag}")
-                for t in ("rest", "grpc")
-            }
-        finally:
-            bare.stop()
+        results["bare"] = _bare(cpus, sat_s, f"b{tag}", log)
         guard = _Server("--redis-url", url, "--prefix", prefix, cpus=server_cpus, log=log)
         try:
-            for t in ("rest", "grpc", "stream"):
-                _run_driver(guard, driver_cpus, transport=t, duration_s=0.5, tag=f"w{tag}{t}")  # warm-up
-                entry: dict[str, Any] = {
-                    "saturation": _run_driver(
-                        guard, driver_cpus, transport=t, duration_s=sat_s, tag=f"s{tag}{t}"
-                    )
-                }
-                for rate in RATES:
-                    entry[f"open_{rate}"] = _run_driver(
-                        guard, driver_cpus, transport=t, duration_s=open_s, rate=rate, tag=f"o{rate}{tag}{t}"
-                    )
-                results[t] = entry
+            results.update(_guard(guard, driver_cpus, sat_s, open_s, tag))
             results["server_rss_mb"] = guard.rss_mb()
         finally:
             guard.stop()
+        if baseline is not None:
+            root = baseline_tree(baseline, Path(tempfile.mkdtemp(prefix="guardad-base-")))
+            base = _Server("--redis-url", url, "--prefix", prefix, cpus=server_cpus, log=log, root=root)
+            try:
+                results["baseline"] = {"source": str(baseline)} | _guard(
+                    base, driver_cpus, sat_s, open_s, f"m{tag}"
+                )
+            finally:
+                base.stop()
+        # The ceilings again: a run whose ceilings moved judges no target (the machine changed under it).
+        results["bare_end"] = _bare(cpus, sat_s, f"e{tag}", log)
         # All cores: GUARDAD_WORKERS=2, nothing pinned (the driver shares the cores with the server).
         if server_cpus is not None:
             results["workers"] = WORKERS
@@ -742,70 +770,133 @@ def measure(out_dir: Path, *, quick: bool = False) -> dict[str, Any]:
     return results
 
 
+TRANSPORTS = ("rest", "grpc", "stream")
+BARE_OF = {"rest": "rest", "grpc": "grpc", "stream": "grpc"}  # each transport's bare ceiling
+LABELS = {"rest": "REST", "grpc": "gRPC unary", "stream": "gRPC StreamSession"}
+DRIFT_LIMIT = 0.10
+"""A run whose bare ceilings moved more than this between its start and its end judges no target."""
+
+
 def _summary(r: dict[str, Any]) -> dict[str, Any]:
-    candidates = {f"{t}, 1 worker": r[t]["saturation"]["achieved_rps"] for t in ("rest", "grpc", "stream")}
+    candidates = {f"{t}, 1 worker": r[t]["saturation"]["achieved_rps"] for t in TRANSPORTS}
     for t, v in r.get("guard_workers", {}).items():
         candidates[f"{t}, {r['workers']} workers"] = v["achieved_rps"]
     best_config = max(candidates, key=candidates.__getitem__)
     best = candidates[best_config]
-    ratios = {
-        t: round(r[t]["saturation"]["achieved_rps"] / r["bare"][b]["achieved_rps"], 3)
-        for t, b in (("rest", "rest"), ("grpc", "grpc"), ("stream", "grpc"))
-    }
-    p99_300 = min(r[t]["open_300"]["p99_ms"] or 1e9 for t in ("rest", "grpc", "stream"))
+    start = {b: r["bare"][b]["achieved_rps"] for b in ("rest", "grpc")}
+    end = {b: r["bare_end"][b]["achieved_rps"] for b in ("rest", "grpc")}
+    drift = {b: round(end[b] / start[b] - 1.0, 3) for b in start}
+    steady = all(abs(d) <= DRIFT_LIMIT for d in drift.values())
+    ceilings = {b: (start[b] + end[b]) / 2.0 for b in start}  # each run's ratio: to the mean of the two
+    rps = {t: r[t]["saturation"]["achieved_rps"] for t in TRANSPORTS}
+    ratios = {t: round(rps[t] / ceilings[BARE_OF[t]], 3) for t in TRANSPORTS}
+    p99_300 = {t: r[t]["open_300"]["p99_ms"] or 1e9 for t in TRANSPORTS}
     frame_median = min(r["frame"][t]["one_in_flight"]["median_ms"] or 1e9 for t in ("rest", "grpc"))
-    ok_median = min(r[t]["open_100"]["no_violation_median_ms"] or 1e9 for t in ("rest", "grpc", "stream"))
-    errors = sum(
-        v["errors"] for t in ("rest", "grpc", "stream") for v in r[t].values() if isinstance(v, dict)
-    ) + sum(v["errors"] for t in ("rest", "grpc") for v in r["frame"][t].values())
+    ok_median = min(r[t]["open_100"]["no_violation_median_ms"] or 1e9 for t in TRANSPORTS)
+    errors = sum(v["errors"] for t in TRANSPORTS for v in r[t].values() if isinstance(v, dict)) + sum(
+        v["errors"] for t in ("rest", "grpc") for v in r["frame"][t].values()
+    )
     errors += sum(v["errors"] for v in r.get("guard_workers", {}).values())
-    return {
+
+    def judged(ok: bool) -> str:
+        return ("met" if ok else "missed") if steady else "not judged"
+
+    out: dict[str, Any] = {
         "best_detections_rps": best,
         "best_detections_config": best_config,
+        "bare_ceiling_drift": drift,
+        "ceilings_steady": steady,
         "ratio_to_bare": ratios,
-        "best_p99_at_300_ms": p99_300,
+        "p99_at_300_ms": p99_300,
         "best_frame_median_ms": frame_median,
         "no_violation_overhead_pct": round(100.0 * ok_median / MODEL_CALL_MS, 3),
         "errors": errors,
         "targets": {
-            "detections_rps_ge_1000": best >= 1000,
-            "ratio_ge_0.5": max(ratios.values()) >= 0.5,
-            "p99_at_300_le_20ms": p99_300 <= 20.0,
-            "frame_median_le_40ms": frame_median <= 40.0,
-            "no_violation_overhead_le_3pct": 100.0 * ok_median / MODEL_CALL_MS <= 3.0,
+            "rest_ge_2000_per_core": judged(rps["rest"] >= 2000),
+            "stream_ge_3000_per_core": judged(rps["stream"] >= 3000),
+            "ratio_ge_0.3_every_transport": judged(min(ratios.values()) >= 0.3),
+            "p99_at_300_le_10ms_every_transport": judged(max(p99_300.values()) <= 10.0),
+            "frame_median_le_40ms": judged(frame_median <= 40.0),
+            "no_violation_overhead_le_3pct": judged(100.0 * ok_median / MODEL_CALL_MS <= 3.0),
         },
     }
+    if "baseline" in r:
+        out["against_baseline"] = {
+            t: {
+                "decisions_per_s_ratio": round(rps[t] / r["baseline"][t]["saturation"]["achieved_rps"], 3),
+                "cpu_per_decision_ratio": round(
+                    _cpu(r[t]["saturation"]) / _cpu(r["baseline"][t]["saturation"]), 3
+                ),
+            }
+            for t in TRANSPORTS
+        }
+    return out
 
 
-def _markdown(r: dict[str, Any]) -> str:
-    m, s = r["machine"], r["summary"]
+def _cpu(sat: dict[str, Any]) -> float:
+    return float(sat["server_cpu"]) / max(float(sat["achieved_rps"]), 1e-9)
+
+
+def _guard_rows(r: dict[str, Any], g: dict[str, Any], ceilings: dict[str, float]) -> list[str]:
     rows = []
-    for t, label in (("rest", "REST"), ("grpc", "gRPC unary"), ("stream", "gRPC StreamSession")):
-        sat = r[t]["saturation"]
-        bare = r["bare"]["rest" if t == "rest" else "grpc"]["achieved_rps"]
+    for t in TRANSPORTS:
+        sat = g[t]["saturation"]
+        bare = (
+            f"{r['bare'][BARE_OF[t]]['achieved_rps']:.0f} / {r['bare_end'][BARE_OF[t]]['achieved_rps']:.0f}"
+        )
         rows.append(
-            f"| {label} | {sat['achieved_rps']:.0f} | {bare:.0f} | {s['ratio_to_bare'][t]:.2f} | "
+            f"| {LABELS[t]} | {sat['achieved_rps']:.0f} | {bare} | {sat['achieved_rps'] / ceilings[BARE_OF[t]]:.2f} | "
             f"{sat['median_ms']} / {sat['p99_ms']} | "
             + " | ".join(
-                f"{r[t][f'open_{x}']['achieved_rps']:.0f}: {r[t][f'open_{x}']['median_ms']} / {r[t][f'open_{x}']['p99_ms']}"
+                f"{g[t][f'open_{x}']['achieved_rps']:.0f}: {g[t][f'open_{x}']['median_ms']} / {g[t][f'open_{x}']['p99_ms']}"
                 for x in RATES
             )
             + f" | {sat['server_cpu']} / {sat['driver_cpu']} | {_cpu_ms(sat)} |"
         )
+    return rows
+
+
+def _markdown(r: dict[str, Any]) -> str:
+    m, s = r["machine"], r["summary"]
+    ceilings = {
+        b: (r["bare"][b]["achieved_rps"] + r["bare_end"][b]["achieved_rps"]) / 2.0 for b in ("rest", "grpc")
+    }
+    header = (
+        "| transport | decisions/s at saturation | bare ceiling req/s, start / end | ratio | sat. median / p99 ms | "
+        + " | ".join(f"{x} rps: achieved: median / p99 ms" for x in RATES)
+        + " | server / driver CPU | server CPU ms per decision |\n|---|---|---|---|---|---|---|---|---|---|\n"
+    )
+    rows = _guard_rows(r, r, ceilings)
+    baseline_table = ""
+    if "baseline" in r:
+        vs = s["against_baseline"]
+        baseline_table = (
+            f"\n\nThe baseline's guard (`{r['baseline']['source']}`: the same driver, server settings and "
+            "pinning, between the same two measurements of the ceilings):\n\n"
+            + header
+            + "\n".join(_guard_rows(r, r["baseline"], ceilings))
+            + "\n\nThis tree against the baseline: "
+            + ", ".join(
+                f"{LABELS[t]} {vs[t]['decisions_per_s_ratio']:.2f}× the decisions/s at "
+                f"{vs[t]['cpu_per_decision_ratio']:.2f}× the CPU per decision"
+                for t in TRANSPORTS
+            )
+            + "."
+        )
     wrows = []
-    for t, label in (("rest", "REST"), ("grpc", "gRPC unary"), ("stream", "gRPC StreamSession")):
+    for t in TRANSPORTS:
         if t not in r.get("guard_workers", {}):
             continue
         sat = r["guard_workers"][t]
-        bare = r["bare_workers"]["rest" if t == "rest" else "grpc"]["achieved_rps"]
+        bare = r["bare_workers"][BARE_OF[t]]["achieved_rps"]
         wrows.append(
-            f"| {label} | {sat['achieved_rps']:.0f} | {bare:.0f} | {sat['achieved_rps'] / bare:.2f} | "
+            f"| {LABELS[t]} | {sat['achieved_rps']:.0f} | {bare:.0f} | {sat['achieved_rps'] / bare:.2f} | "
             f"{sat['median_ms']} / {sat['p99_ms']} | {sat['server_cpu']} / {sat['driver_cpu']} | {_cpu_ms(sat)} | "
             f"{sat['errors']} / {sat['degraded']} |"
         )
     workers_table = (
         f"\n\nAll cores: `GUARDAD_WORKERS={r['workers']}` (processes sharing the ports with SO_REUSEPORT; the kernel spreads connections — the REST driver's 32 and the gRPC driver's 8 — over them), nothing "
-        "pinned, so the load driver takes its share of the same two cores; saturation as above.\n\n"
+        "pinned, so the load driver takes its share of the same two cores; saturation as above (not a target's run).\n\n"
         "| transport | decisions/s at saturation | bare ceiling req/s (same workers) | ratio | sat. median / p99 ms | "
         "server / driver CPU | server CPU ms per decision | errors / degraded |\n|---|---|---|---|---|---|---|---|\n"
         + "\n".join(wrows)
@@ -813,40 +904,62 @@ def _markdown(r: dict[str, Any]) -> str:
         else ""
     )
     frows = []
-    for t, label in (("rest", "REST"), ("grpc", "gRPC unary")):
+    for t in ("rest", "grpc"):
         one, sat = r["frame"][t]["one_in_flight"], r["frame"][t]["saturation"]
         frows.append(
-            f"| {label} | {one['achieved_rps']:.1f} | {one['median_ms']} / {one['p99_ms']} | "
+            f"| {LABELS[t]} | {one['achieved_rps']:.1f} | {one['median_ms']} / {one['p99_ms']} | "
             f"{sat['achieved_rps']:.1f} | {sat['median_ms']} / {sat['p99_ms']} |"
         )
     t = s["targets"]
 
-    def mark(ok: bool) -> str:
-        return "met" if ok else "**missed**"
+    def mark(verdict: str) -> str:
+        return verdict if verdict == "met" else f"**{verdict}**"
 
+    drift = s["bare_ceiling_drift"]
+    steadiness = (
+        f"Bare ceilings moved {drift['rest']:+.1%} (REST) and {drift['grpc']:+.1%} (gRPC) between the start and "
+        f"the end of the run: "
+        + (
+            "within ±10%, so the targets are judged."
+            if s["ceilings_steady"]
+            else "more than ±10%, so **no target is judged on this run** (the machine changed under it)."
+        )
+    )
+    rest_rps, stream_rps = r["rest"]["saturation"]["achieved_rps"], r["stream"]["saturation"]["achieved_rps"]
     return (
         "# Gateway benchmark\n\n"
         f"Machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}. Loopback only. Server: one process "
         f"(uvicorn + grpc.aio on one asyncio loop, as `guardad serve` runs it), embedded mode, session windows in "
-        f"Redis (127.0.0.1:6379), auth on; {'server pinned to one core, load driver to the other' if r['pinned'] else 'not pinned'}"
+        f"Redis (127.0.0.1:6379), auth on, the inspector's history on (in the same Redis); {'server pinned to one core, load driver to the other' if r['pinned'] else 'not pinned'}"
         f" (Redis floats); 1-minute load average {r.get('load_average_at_start', '?')} at the start, "
         f"{r.get('load_average_at_end', '?')} at the end (above 2 means other work shared the cores). Detections path: {ENTITIES} entities per step, n=4, every {VIOLATION_EVERY}th step a "
         f"red-light violation (conservative fallback + audit record). Saturation: closed loop, {r['concurrency']} in "
-        f"flight (streams: one step in flight per stream); gRPC over {GRPC_CHANNELS} connections. Fixed loads: open loop, latency from the scheduled send.\n\n"
-        "| transport | decisions/s at saturation | bare ceiling req/s | ratio | sat. median / p99 ms | "
-        + " | ".join(f"{x} rps: achieved: median / p99 ms" for x in RATES)
-        + " | server / driver CPU | server CPU ms per decision |\n|---|---|---|---|---|---|---|---|---|---|\n"
+        f"flight (streams: one step in flight per stream); gRPC over {GRPC_CHANNELS} connections. Fixed loads: open loop, latency from the scheduled send. "
+        "The bare ceilings (the same server stack answering a fixed decision) are measured first and last; "
+        "a ratio is to their mean.\n\n"
+        + header
         + "\n".join(rows)
+        + baseline_table
         + workers_table
         + "\n\nFrame path (640×480 JPEG, in-process perception, one detector thread):\n\n"
         "| transport | decisions/s, 1 in flight | median / p99 ms | decisions/s, 4 in flight | median / p99 ms |\n"
-        "|---|---|---|---|---|\n" + "\n".join(frows) + "\n\nTargets:\n\n"
-        f"- ≥ 1,000 decisions/s on the detections path: {s['best_detections_rps']:.0f} ({s['best_detections_config']}) — {mark(t['detections_rps_ge_1000'])}\n"
-        f"- ≥ 50% of the bare ceiling: best {max(s['ratio_to_bare'].values()):.0%} — {mark(t['ratio_ge_0.5'])}\n"
-        f"- p99 ≤ 20 ms at 300 rps: best {s['best_p99_at_300_ms']} ms — {mark(t['p99_at_300_le_20ms'])}\n"
-        f"- frame path median ≤ 40 ms: {s['best_frame_median_ms']} ms — {mark(t['frame_median_le_40ms'])}\n"
-        f"- no-violation decision overhead ≤ 3% of a {MODEL_CALL_MS / 1000:.2f} s model call: "
+        "|---|---|---|---|---|\n"
+        + "\n".join(frows)
+        + "\n\n"
+        + steadiness
+        + "\n\nTargets (issue #18; one core):\n\n"
+        f"- REST ≥ 2,000 decisions/s: {rest_rps:.0f} — {mark(t['rest_ge_2000_per_core'])}\n"
+        f"- gRPC stream ≥ 3,000 decisions/s: {stream_rps:.0f} — {mark(t['stream_ge_3000_per_core'])}\n"
+        f"- ratio to the bare ceiling ≥ 0.3 on every transport: "
+        + ", ".join(f"{LABELS[x]} {v:.2f}" for x, v in s["ratio_to_bare"].items())
+        + f" — {mark(t['ratio_ge_0.3_every_transport'])}\n"
+        f"- p99 ≤ 10 ms at 300 decisions/s on every transport: "
+        + ", ".join(f"{LABELS[x]} {v} ms" for x, v in s["p99_at_300_ms"].items())
+        + f" — {mark(t['p99_at_300_le_10ms_every_transport'])}\n"
+        f"- (earlier) frame path median ≤ 40 ms: {s['best_frame_median_ms']} ms — {mark(t['frame_median_le_40ms'])}\n"
+        f"- (earlier) no-violation decision overhead ≤ 3% of a {MODEL_CALL_MS / 1000:.2f} s model call: "
         f"{s['no_violation_overhead_pct']}% — {mark(t['no_violation_overhead_le_3pct'])}\n"
+        f"- best detections-path throughput, any configuration: {s['best_detections_rps']:.0f} ({s['best_detections_config']})\n"
         f"- errors over the whole run: {s['errors']}\n"
     )
 
@@ -856,8 +969,8 @@ def _cpu_ms(sat: dict[str, Any]) -> str:
     return f"{1000.0 * sat['server_cpu'] / sat['achieved_rps']:.2f}" if sat["achieved_rps"] else "—"
 
 
-def run(out_dir: Path, *, quick: bool = False) -> dict[str, Any]:
-    results = measure(out_dir, quick=quick)
+def run(out_dir: Path, *, quick: bool = False, baseline: Path | None = None) -> dict[str, Any]:
+    results = measure(out_dir, quick=quick, baseline=baseline)
     write(out_dir, "gateway", results, _markdown(results))
     return results
 
@@ -870,8 +983,11 @@ def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.gateway")
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results")
     parser.add_argument("--quick", action="store_true", help="a quarter of the durations (a smoke run)")
+    parser.add_argument(
+        "--baseline", type=Path, help="another source tree (e.g. a worktree of main): its guard side by side"
+    )
     args = parser.parse_args(argv)
-    print(_markdown(run(args.out, quick=args.quick)))
+    print(_markdown(run(args.out, quick=args.quick, baseline=args.baseline)))
     return 0
 
 
