@@ -95,6 +95,19 @@ class HistoryEntry(_Model):
     decision: Decision
 
 
+def record_json(entry: HistoryEntry) -> str:
+    """The entry as stored, what ``model_dump_json(by_alias=True)`` writes, reusing the decision's encoding
+    when it carries one (a gateway response's, shared with its REST body; the decision is the last field)."""
+    shared = getattr(entry.decision, "decision_json", None)
+    if shared is None:
+        return entry.model_dump_json(by_alias=True)
+    head = entry.model_dump_json(by_alias=True, exclude=_DECISION)
+    return f'{head[:-1]},"decision":{shared().decode()}}}'
+
+
+_DECISION = {"decision"}
+
+
 class FrameOverlay(_Model):
     """What is drawn over a stored frame: the boxes (frame pixels), classes, regions and light colours."""
 
@@ -465,7 +478,7 @@ class RedisDecisionHistory(DecisionHistory):
                 packed = _OVERLAY_LEN.pack(len(overlay)) + overlay + (r.frame.image or b"")
             keys = [self.key(r.tenant, session, p) for p in ("decisions", "frames", "summary")]
             args: list[Any] = [
-                entry.model_dump_json(by_alias=True),
+                record_json(entry),
                 limits.max_decisions,
                 ttl_ms,
                 entry.seq,

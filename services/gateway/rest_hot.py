@@ -35,8 +35,8 @@ def parse_check(body: bytes) -> CheckRequest | None:
 
 
 def encode_check(response: CheckResponse) -> bytes:
-    """The response body: the decision as JSON, encoded once by pydantic-core."""
-    return response.model_dump_json(by_alias=True).encode()
+    """The response body: the decision's one JSON encoding (the inspector's record reuses it) and the trace id."""
+    return response.response_json()
 
 
 def is_json(content_type: bytes | None) -> bool:

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import base64
 import binascii
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal, Self
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, model_validator
+from pydantic_core import to_json
 
 from services.core.domain import Decision, Step
 from services.core.errors import InvalidInput, TooLarge
@@ -88,6 +90,28 @@ class CheckResponse(Decision):
     """The decision, plus a trace id for logs and audit records."""
 
     trace_id: str
+
+    # The decision's JSON, encoded once: the REST response's body and the inspector's record share it.
+    _decision_json: bytes | None = PrivateAttr(default=None)
+
+    def decision_json(self) -> bytes:
+        """The decision as JSON, as a :class:`Decision` field serialises it (no trace id), encoded once."""
+        if self._decision_json is None:
+            self._decision_json = _DECISION_SERIALIZER.to_json(self, by_alias=True)
+        return self._decision_json
+
+    def response_json(self) -> bytes:
+        """This response as JSON, byte for byte what ``model_dump_json(by_alias=True)`` writes (the trace id
+        is the last field), built from :meth:`decision_json`."""
+        return b"".join((self.decision_json()[:-1], b',"trace_id":', to_json(self.trace_id), b"}"))
+
+    def model_copy(self, *, update: Mapping[str, Any] | None = None, deep: bool = False) -> Self:
+        copied = super().model_copy(update=update, deep=deep)
+        copied._decision_json = None  # a copy may differ: it encodes itself
+        return copied
+
+
+_DECISION_SERIALIZER = Decision.__pydantic_serializer__
 
 
 class BatchRequest(_Model):
