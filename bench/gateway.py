@@ -728,46 +728,39 @@ def measure(out_dir: Path, *, quick: bool = False, baseline: Path | None = None)
                     )
             finally:
                 guard2.stop()
-        framed = _Server("--redis-url", url, "--prefix", prefix, "--perception", cpus=server_cpus, log=log)
         try:
-            results["frame"] = {}
-            for t in ("rest", "grpc"):
-                _run_driver(
-                    framed,
-                    driver_cpus,
-                    transport=t,
-                    duration_s=0.5,
-                    frame=True,
-                    concurrency=1,
-                    tag=f"fw{tag}{t}",
-                )
-                results["frame"][t] = {
-                    "one_in_flight": _run_driver(
-                        framed,
-                        driver_cpus,
-                        transport=t,
-                        duration_s=sat_s,
-                        frame=True,
-                        concurrency=1,
-                        tag=f"f1{tag}{t}",
-                    ),
-                    "saturation": _run_driver(
-                        framed,
-                        driver_cpus,
-                        transport=t,
-                        duration_s=sat_s,
-                        frame=True,
-                        concurrency=4,
-                        tag=f"f4{tag}{t}",
-                    ),
-                }
-        finally:
-            framed.stop()
+            results["frame"] = _frames(url, prefix, cpus, sat_s, tag, log)
+        except (RuntimeError, OSError) as exc:  # no model fetched yet (`make models`): the rest still counts
+            results["frame"] = {"skipped": f"{type(exc).__name__}: {exc}"}
     finally:
         asyncio.run(delete_prefixed(url, prefix))
     results["load_average_at_end"] = os.getloadavg()[0]
     results["summary"] = _summary(results)
     return results
+
+
+def _frames(
+    url: str, prefix: str, cpus: tuple[set[int] | None, set[int] | None], sat_s: float, tag: str, log: Path
+) -> dict[str, Any]:
+    """The frame path: one and four frames in flight, REST and gRPC."""
+    server_cpus, driver_cpus = cpus
+    out: dict[str, Any] = {}
+    framed = _Server("--redis-url", url, "--prefix", prefix, "--perception", cpus=server_cpus, log=log)
+    try:
+        for t in ("rest", "grpc"):
+            frames = {"frame": True, "transport": t}
+            _run_driver(framed, driver_cpus, duration_s=0.5, concurrency=1, tag=f"fw{tag}{t}", **frames)
+            out[t] = {
+                "one_in_flight": _run_driver(
+                    framed, driver_cpus, duration_s=sat_s, concurrency=1, tag=f"f1{tag}{t}", **frames
+                ),
+                "saturation": _run_driver(
+                    framed, driver_cpus, duration_s=sat_s, concurrency=4, tag=f"f4{tag}{t}", **frames
+                ),
+            }
+    finally:
+        framed.stop()
+    return out
 
 
 TRANSPORTS = ("rest", "grpc", "stream")
@@ -791,11 +784,14 @@ def _summary(r: dict[str, Any]) -> dict[str, Any]:
     rps = {t: r[t]["saturation"]["achieved_rps"] for t in TRANSPORTS}
     ratios = {t: round(rps[t] / ceilings[BARE_OF[t]], 3) for t in TRANSPORTS}
     p99_300 = {t: r[t]["open_300"]["p99_ms"] or 1e9 for t in TRANSPORTS}
-    frame_median = min(r["frame"][t]["one_in_flight"]["median_ms"] or 1e9 for t in ("rest", "grpc"))
-    ok_median = min(r[t]["open_100"]["no_violation_median_ms"] or 1e9 for t in TRANSPORTS)
-    errors = sum(v["errors"] for t in TRANSPORTS for v in r[t].values() if isinstance(v, dict)) + sum(
-        v["errors"] for t in ("rest", "grpc") for v in r["frame"][t].values()
+    framed = "skipped" not in r["frame"]
+    frame_median = (
+        min(r["frame"][t]["one_in_flight"]["median_ms"] or 1e9 for t in ("rest", "grpc")) if framed else None
     )
+    ok_median = min(r[t]["open_100"]["no_violation_median_ms"] or 1e9 for t in TRANSPORTS)
+    errors = sum(v["errors"] for t in TRANSPORTS for v in r[t].values() if isinstance(v, dict))
+    if framed:
+        errors += sum(v["errors"] for t in ("rest", "grpc") for v in r["frame"][t].values())
     errors += sum(v["errors"] for v in r.get("guard_workers", {}).values())
 
     def judged(ok: bool) -> str:
@@ -816,7 +812,7 @@ def _summary(r: dict[str, Any]) -> dict[str, Any]:
             "stream_ge_3000_per_core": judged(rps["stream"] >= 3000),
             "ratio_ge_0.3_every_transport": judged(min(ratios.values()) >= 0.3),
             "p99_at_300_le_10ms_every_transport": judged(max(p99_300.values()) <= 10.0),
-            "frame_median_le_40ms": judged(frame_median <= 40.0),
+            "frame_median_le_40ms": judged(frame_median <= 40.0) if frame_median is not None else "not run",
             "no_violation_overhead_le_3pct": judged(100.0 * ok_median / MODEL_CALL_MS <= 3.0),
         },
     }
@@ -904,7 +900,7 @@ def _markdown(r: dict[str, Any]) -> str:
         else ""
     )
     frows = []
-    for t in ("rest", "grpc"):
+    for t in ("rest", "grpc") if "skipped" not in r["frame"] else ():
         one, sat = r["frame"][t]["one_in_flight"], r["frame"][t]["saturation"]
         frows.append(
             f"| {LABELS[t]} | {one['achieved_rps']:.1f} | {one['median_ms']} / {one['p99_ms']} | "
@@ -944,7 +940,7 @@ def _markdown(r: dict[str, Any]) -> str:
         + "\n\nFrame path (640×480 JPEG, in-process perception, one detector thread):\n\n"
         "| transport | decisions/s, 1 in flight | median / p99 ms | decisions/s, 4 in flight | median / p99 ms |\n"
         "|---|---|---|---|---|\n"
-        + "\n".join(frows)
+        + ("\n".join(frows) or f"| not run: {r['frame'].get('skipped')} | | | | |")
         + "\n\n"
         + steadiness
         + "\n\nTargets (issue #18; one core):\n\n"

@@ -32,6 +32,9 @@ class GatewayEdge:
         self.metrics, self.limit, self.hot, self.hot_route = metrics, limit, hot, hot_route
         self.limited = BodySizeLimit(app, limit)
         self.traced = tracing.TraceContext(self._measured)
+        # Each (route template, status)'s histogram child, looked up once (route templates and statuses are
+        # few; the label lookup takes a lock and builds a key on every call).
+        self._latency: dict[tuple[str, int], Any] = {}
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -61,7 +64,12 @@ class GatewayEdge:
         finally:
             route = scope.get("route")
             path = getattr(route, "path", None) or "unmatched"
-            self.metrics.requests.labels("rest", path, str(status)).observe(time.perf_counter() - started)
+            latency = self._latency.get((path, status))
+            if latency is None:
+                latency = self._latency[path, status] = self.metrics.requests.labels(
+                    "rest", path, str(status)
+                )
+            latency.observe(time.perf_counter() - started)
             if status >= 400:
                 self.metrics.errors.labels("rest", http_error_reason(status)).inc()
 
