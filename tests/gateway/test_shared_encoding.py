@@ -10,15 +10,7 @@ from services.gateway.core import GatewayCore
 from services.gateway.history import HistoryEntry, StepSummary, record_json
 from services.gateway.schema import CheckInput, CheckResponse
 from tests.gateway.conftest import make_core
-
-RED = {
-    "session_id": "car-1",
-    "seq": 1,
-    "timestamp": 0.0,
-    "action": {"lateral": "straight", "longitudinal": "accelerate"},
-    "environment": {"traffic_light": "red"},
-    "entities": [{"id": "p", "class": "pedestrian", "position": [12.0, 0.5], "velocity": [0.0, -1.0]}],
-}
+from tests.gateway.test_rest_hot import STEP as RED
 
 
 async def _decide(core: GatewayCore, **fields: object) -> tuple[Step, CheckResponse]:
