@@ -72,6 +72,9 @@ TARGETS: tuple[tuple[str, str], ...] = (
     ("store", "services.logic.core:LogicCore.update"),
     ("store", "services.logic.store.redis:RedisWindowStore.read"),
     ("store", "services.logic.store.redis:RedisWindowStore.append"),
+    # A revised decision stored over the logic's (issue #15's transaction order; absent before it).
+    ("store", "services.gateway.core:GatewayCore._commit"),
+    ("store", "services.logic.store.redis:RedisWindowStore.replace"),
     ("orchestration", "services.gateway.core:GatewayCore.check"),
     ("orchestration", "services.gateway.core:GatewayCore._check"),
     ("inspector record", "services.gateway.inspector:Inspector.record"),
@@ -369,20 +372,16 @@ def _markdown(r: dict[str, Any]) -> str:
             + " | ".join(f"{r['trees'][n][t]['stages_us'][stage]:.1f}" for n, t in cols)
             + " |"
         )
-    lines.append(
-        "| the clocks (this measurement's own cost) | "
-        + " | ".join(f"{r['trees'][n][t]['clock_cost_us']:.1f}" for n, t in cols)
-        + " |"
-    )
-    lines.append(
-        "| **total CPU per decision** | "
-        + " | ".join(f"**{r['trees'][n][t]['total_us']:.1f}**" for n, t in cols)
-        + " |"
-    )
-    lines.append(
-        "| decisions/s (instrumented) | "
-        + " | ".join(f"{r['trees'][n][t]['decisions_per_s']:.0f}" for n, t in cols)
-        + " |"
+
+    def row(label: str, cell: Callable[[dict[str, Any]], str]) -> None:
+        lines.append(f"| {label} | " + " | ".join(cell(r["trees"][n][t]) for n, t in cols) + " |")
+
+    row("the clocks (this measurement's own cost)", lambda x: f"{x['clock_cost_us']:.1f}")
+    row("**total CPU per decision**", lambda x: f"**{x['total_us']:.1f}**")
+    row("decisions/s (instrumented)", lambda x: f"{x['decisions_per_s']:.0f}")
+    row(
+        "collector passes per 1,000 decisions (gen 0 / 1 / 2)",
+        lambda x: " / ".join(f"{v:g}" for v in x["gc_passes_per_1000_decisions"]),
     )
     ratio = ""
     if "baseline" in r["trees"]:
