@@ -115,3 +115,13 @@ def test_resize_keeps_content_when_shrinking_a_little_or_a_lot() -> None:
         # A smooth gradient stays a gradient: left-to-right red ramp, top-to-bottom green ramp.
         assert small[:, -1, 0].mean() > small[:, 0, 0].mean() + 200
         assert small[-1, :, 1].mean() > small[0, :, 1].mean() + 200
+
+
+def test_a_truncated_jpeg_is_refused_in_draft_mode_too() -> None:
+    # Draft mode (decoding at 1/2 scale here) reads the whole entropy-coded stream: a cut one still fails.
+    noise = np.random.default_rng(0).integers(0, 256, (960, 1280, 3), dtype=np.uint8)
+    data = encode(noise, "JPEG")
+    assert decode(data, min_size=(416, 320)).pixels.shape == (480, 640, 3)
+    for cut in (len(data) // 2, len(data) - 64):
+        with pytest.raises(InvalidInput, match="corrupt JPEG: image file is truncated"):
+            decode(data[:cut], min_size=(416, 320))
