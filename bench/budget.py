@@ -352,8 +352,17 @@ def measure(*, baseline: Path | None = None, quick: bool = False) -> dict[str, A
         asyncio.run(delete_prefixed(url, prefix))
     if baseline is not None:
         results["baseline_source"] = str(baseline)
+        results["baseline_commit"] = _commit_of(baseline)
     results["load_average_at_end"] = os.getloadavg()
     return results
+
+
+def _commit_of(tree: Path) -> str | None:
+    """The commit a source tree is at (None outside git)."""
+    import subprocess
+
+    done = subprocess.run(["git", "-C", str(tree), "rev-parse", "HEAD"], capture_output=True, text=True)
+    return done.stdout.strip() or None if done.returncode == 0 else None
 
 
 def _markdown(r: dict[str, Any]) -> str:
@@ -390,7 +399,7 @@ def _markdown(r: dict[str, Any]) -> str:
             f"{label} {t_[t]['total_us'] / b[t]['total_us']:.2f}"
             for t, label in zip(TRANSPORTS, ("REST", "gRPC unary", "gRPC stream"), strict=True)
         )
-        ratio += f" (baseline: {r.get('baseline_source')})."
+        ratio += f" (baseline: {r.get('baseline_source')}, commit {str(r.get('baseline_commit'))[:12]})."
     absent = {n: r["trees"][n].get("absent_entry_points", []) for n in names}
     start, end = r["load_average_at_start"], r["load_average_at_end"]
     return (
