@@ -32,7 +32,7 @@ from collections.abc import Awaitable, Callable, Generator
 from pathlib import Path
 from typing import Any
 
-from bench.common import baseline_tree, machine, write
+from bench.common import baseline_tree, commit_of, machine, write
 
 STAGES = (
     "transport",
@@ -352,17 +352,9 @@ def measure(*, baseline: Path | None = None, quick: bool = False) -> dict[str, A
         asyncio.run(delete_prefixed(url, prefix))
     if baseline is not None:
         results["baseline_source"] = str(baseline)
-        results["baseline_commit"] = _commit_of(baseline)
+        results["baseline_commit"] = commit_of(baseline)
     results["load_average_at_end"] = os.getloadavg()
     return results
-
-
-def _commit_of(tree: Path) -> str | None:
-    """The commit a source tree is at (None outside git)."""
-    import subprocess
-
-    done = subprocess.run(["git", "-C", str(tree), "rev-parse", "HEAD"], capture_output=True, text=True)
-    return done.stdout.strip() or None if done.returncode == 0 else None
 
 
 def _markdown(r: dict[str, Any]) -> str:

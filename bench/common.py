@@ -114,3 +114,11 @@ def baseline_tree(baseline: Path, into: Path) -> Path:
         if not link.exists():
             link.symlink_to((source / name).resolve(), target_is_directory=True)
     return into
+
+
+def commit_of(tree: Path) -> str | None:
+    """The commit a source tree is at (None outside git), to name a side-by-side run's baseline."""
+    import subprocess
+
+    done = subprocess.run(["git", "-C", str(tree), "rev-parse", "HEAD"], capture_output=True, text=True)
+    return (done.stdout.strip() or None) if done.returncode == 0 else None

@@ -39,7 +39,7 @@ from typing import Any
 import orjson
 from fastapi import FastAPI, Request, Response
 
-from bench.common import baseline_tree, machine, write
+from bench.common import baseline_tree, commit_of, machine, write
 
 ROOT = Path(__file__).resolve().parents[1]
 API_KEY = "bench-key"
@@ -698,7 +698,7 @@ def measure(out_dir: Path, *, quick: bool = False, baseline: Path | None = None)
             root = baseline_tree(baseline, Path(tempfile.mkdtemp(prefix="guardad-base-")))
             base = _Server("--redis-url", url, "--prefix", prefix, cpus=server_cpus, log=log, root=root)
             try:
-                results["baseline"] = {"source": str(baseline)} | _guard(
+                results["baseline"] = {"source": str(baseline), "commit": commit_of(baseline)} | _guard(
                     base, driver_cpus, sat_s, open_s, f"m{tag}"
                 )
             finally:
@@ -731,7 +731,7 @@ def measure(out_dir: Path, *, quick: bool = False, baseline: Path | None = None)
         try:
             results["frame"] = _frames(url, prefix, cpus, sat_s, tag, log)
         except (RuntimeError, OSError) as exc:  # no model fetched yet (`make models`): the rest still counts
-            results["frame"] = {"skipped": f"{type(exc).__name__}: {exc}"}
+            results["frame"] = {"skipped": str(exc).strip().splitlines()[-1]}  # the cause, not the traceback
     finally:
         asyncio.run(delete_prefixed(url, prefix))
     results["load_average_at_end"] = os.getloadavg()[0]
@@ -867,7 +867,7 @@ def _markdown(r: dict[str, Any]) -> str:
     if "baseline" in r:
         vs = s["against_baseline"]
         baseline_table = (
-            f"\n\nThe baseline's guard (`{r['baseline']['source']}`: the same driver, server settings and "
+            f"\n\nThe baseline's guard (`{r['baseline']['source']}` at {str(r['baseline'].get('commit'))[:12]}: the same driver, server settings and "
             "pinning, between the same two measurements of the ceilings):\n\n"
             + header
             + "\n".join(_guard_rows(r, r["baseline"], ceilings))
