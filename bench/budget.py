@@ -25,6 +25,7 @@ import inspect
 import json
 import os
 import signal
+import statistics
 import sys
 import tempfile
 import time
@@ -88,6 +89,8 @@ per code version: an entry point the server's code lacks is listed in the result
 
 TRANSPORTS = ("rest", "grpc", "stream")
 SATURATION_S = 4.0
+ROUNDS = 3
+"""Samples per transport and tree, interleaved (their counters pooled)."""
 
 
 # --- the server side -----------------------------------------------------------------------------------------
@@ -264,69 +267,105 @@ def _snapshot(server: Any, counters: Path, number: int) -> dict[str, Any]:
     raise RuntimeError("the budget server wrote no counters")
 
 
-def _budget(before: dict[str, Any], after: dict[str, Any], decisions: int) -> dict[str, Any]:
+Sample = tuple[dict[str, Any], dict[str, Any], dict[str, Any]]  # counters before, after, the driver's run
+
+
+def _diff(before: dict[str, Any], after: dict[str, Any], key: str) -> dict[str, int]:
+    return {s: after[key][s] - before[key][s] for s in STAGES}
+
+
+def _budget(samples: list[Sample]) -> dict[str, Any]:
+    """The samples pooled (their counters summed), so the rows add up to the total; each sample's total too."""
+    decisions = sum(run["decisions"] for _, _, run in samples)
     per = max(decisions, 1)
-    stages = {s: (after["stage_ns"][s] - before["stage_ns"][s]) / per / 1000.0 for s in STAGES}
-    calls = sum(after["stage_calls"][s] - before["stage_calls"][s] for s in STAGES) / per
-    total = (after["process_cpu_ns"] - before["process_cpu_ns"]) / per / 1000.0
-    clocks = calls * after["section_cost_ns"] / 1000.0
+    stage_ns = {s: sum(_diff(b, a, "stage_ns")[s] for b, a, _ in samples) for s in STAGES}
+    calls = sum(sum(_diff(b, a, "stage_calls").values()) for b, a, _ in samples) / per
+    cpu_ns = sum(a["process_cpu_ns"] - b["process_cpu_ns"] for b, a, _ in samples)
+    stages = {s: ns / per / 1000.0 for s, ns in stage_ns.items()}
+    total = cpu_ns / per / 1000.0
+    clocks = calls * samples[-1][1]["section_cost_ns"] / 1000.0
     stages["transport"] = total - clocks - sum(v for s, v in stages.items() if s != "transport")
+    passes = [sum(a["gc_collections"][g] - b["gc_collections"][g] for b, a, _ in samples) for g in range(3)]
     return {
         "decisions": decisions,
         "total_us": round(total, 1),
         "stages_us": {s: round(v, 1) for s, v in stages.items()},
         "timed_sections_per_decision": round(calls, 1),
         "clock_cost_us": round(clocks, 1),
-        "gc_passes_per_1000_decisions": [
-            round(1000.0 * (a - b) / per, 2)
-            for a, b in zip(after["gc_collections"], before["gc_collections"], strict=True)
+        "gc_passes_per_1000_decisions": [round(1000.0 * n / per, 2) for n in passes],
+        "per_round_total_us": [
+            round((a["process_cpu_ns"] - b["process_cpu_ns"]) / max(run["decisions"], 1) / 1000.0, 1)
+            for b, a, run in samples
         ],
+        "decisions_per_s": round(statistics.median(run["achieved_rps"] for _, _, run in samples), 1),
+        "errors": sum(run["errors"] for _, _, run in samples),
     }
 
 
-def measure_tree(root: Path, name: str, *, seconds: float, redis_url: str, prefix: str) -> dict[str, Any]:
-    """One server (``root``'s code) measured on every transport."""
-    from bench.gateway import _cpus, _run_driver, _Server
+class _BudgetServer:
+    """One instrumented server (``root``'s code) and its counters."""
 
-    server_cpus, driver_cpus = _cpus()
-    work = Path(tempfile.mkdtemp(prefix=f"guardad-budget-{name}-"))
-    counters = work / "counters.json"
-    log = work / "server.log"
-    server = _Server(
-        "--counters",
-        str(counters),
-        "--redis-url",
-        redis_url,
-        "--prefix",
-        prefix,
-        cpus=server_cpus,
-        log=log,
-        module="bench.budget",
-        root=root,
-    )
-    out: dict[str, Any] = {"root": str(root)}
-    number = 0
+    def __init__(self, root: Path, name: str, *, redis_url: str, prefix: str) -> None:
+        from bench.gateway import _cpus, _Server
+
+        server_cpus, self.driver_cpus = _cpus()
+        work = Path(tempfile.mkdtemp(prefix=f"guardad-budget-{name}-"))
+        self.counters, self.name, self.root = work / "counters.json", name, root
+        self.server = _Server(
+            *("--counters", str(self.counters), "--redis-url", redis_url, "--prefix", prefix),
+            cpus=server_cpus,
+            log=work / "server.log",
+            module="bench.budget",
+            root=root,
+        )
+        self.number = 0
+        self.absent: list[str] = []
+
+    def run(self, transport: str, seconds: float, tag: str) -> dict[str, Any]:
+        from bench.gateway import _run_driver
+
+        tag = f"{tag}{self.name[:4]}{transport}{int(time.time() * 1000) % 1000000}"
+        return _run_driver(self.server, self.driver_cpus, transport=transport, duration_s=seconds, tag=tag)
+
+    def sample(self, transport: str, seconds: float) -> Sample:
+        self.number += 1
+        before = _snapshot(self.server, self.counters, self.number)
+        run = self.run(transport, seconds, "s")
+        time.sleep(0.3)  # the inspector's background writes of the last decisions
+        self.number += 1
+        after = _snapshot(self.server, self.counters, self.number)
+        self.absent = after["absent"]
+        return before, after, run
+
+
+def measure_trees(
+    trees: dict[str, Path], *, seconds: float, rounds: int, redis_url: str, prefix: str
+) -> dict[str, Any]:
+    """Every tree's server on every transport, interleaved: round after round, each transport on each server
+    in turn (the order flips every round), so the machine's drift falls on all of them alike."""
+    servers: list[_BudgetServer] = []
     try:
+        for name, root in trees.items():
+            servers.append(_BudgetServer(root, name, redis_url=redis_url, prefix=prefix))
+        samples: dict[str, dict[str, list[Sample]]] = {s.name: {t: [] for t in TRANSPORTS} for s in servers}
         for t in TRANSPORTS:
-            tag = f"{name[:4]}{t}{int(time.time() * 1000) % 100000}"
-            _run_driver(server, driver_cpus, transport=t, duration_s=0.5, tag=f"w{tag}")  # warm-up
-            number += 1
-            before = _snapshot(server, counters, number)
-            run = _run_driver(server, driver_cpus, transport=t, duration_s=seconds, tag=f"s{tag}")
-            time.sleep(0.3)  # the inspector's background writes of the last decisions
-            number += 1
-            after = _snapshot(server, counters, number)
-            out[t] = _budget(before, after, run["decisions"]) | {
-                "decisions_per_s": run["achieved_rps"],
-                "errors": run["errors"],
-            }
-        out["absent_entry_points"] = after["absent"]
+            for server in servers:
+                server.run(t, 0.5, "w")  # warm-up
+        for i in range(rounds):
+            for t in TRANSPORTS:
+                for server in servers if i % 2 == 0 else servers[::-1]:
+                    samples[server.name][t].append(server.sample(t, seconds))
     finally:
-        server.stop()
-    return out
+        for server in servers:
+            server.server.stop()
+    return {
+        s.name: {"root": str(s.root), "absent_entry_points": s.absent}
+        | {t: _budget(samples[s.name][t]) for t in TRANSPORTS}
+        for s in servers
+    }
 
 
-def measure(*, baseline: Path | None = None, quick: bool = False) -> dict[str, Any]:
+def measure(*, baseline: Path | None = None, quick: bool = False, rounds: int = ROUNDS) -> dict[str, Any]:
     from tests.redis_server import delete_prefixed, ensure_redis_url, unique_prefix
 
     seconds = SATURATION_S * (0.25 if quick else 1.0)
@@ -338,6 +377,7 @@ def measure(*, baseline: Path | None = None, quick: bool = False) -> dict[str, A
         "workload": "bench.gateway: 8 entities per step, every 10th a red-light violation, 32 in flight, "
         "Redis windows + inspector history, auth on, server pinned to one core",
         "seconds_per_transport": seconds,
+        "rounds": rounds,
         "trees": {},
     }
     try:
@@ -346,8 +386,7 @@ def measure(*, baseline: Path | None = None, quick: bool = False) -> dict[str, A
             trees = {
                 "baseline": baseline_tree(baseline, Path(tempfile.mkdtemp(prefix="guardad-base-")))
             } | trees
-        for name, root in trees.items():
-            results["trees"][name] = measure_tree(root, name, seconds=seconds, redis_url=url, prefix=prefix)
+        results["trees"] = measure_trees(trees, seconds=seconds, rounds=rounds, redis_url=url, prefix=prefix)
     finally:
         asyncio.run(delete_prefixed(url, prefix))
     if baseline is not None:
@@ -392,13 +431,24 @@ def _markdown(r: dict[str, Any]) -> str:
             for t, label in zip(TRANSPORTS, ("REST", "gRPC unary", "gRPC stream"), strict=True)
         )
         ratio += f" (baseline: {r.get('baseline_source')}, commit {str(r.get('baseline_commit'))[:12]})."
+
+        def paired(t: str) -> str:
+            pairs = zip(t_[t].get("per_round_total_us", []), b[t].get("per_round_total_us", []), strict=True)
+            return ", ".join(f"{x / y:.2f}" for x, y in pairs)
+
+        ratio += " Round by round (each pair measured back to back): " + "; ".join(
+            f"{label} {paired(t)}"
+            for t, label in zip(TRANSPORTS, ("REST", "gRPC unary", "gRPC stream"), strict=True)
+        )
+        ratio += "."
     absent = {n: r["trees"][n].get("absent_entry_points", []) for n in names}
     start, end = r["load_average_at_start"], r["load_average_at_end"]
     return (
         "# CPU budget of one decision\n\n"
         f"Machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}. Load average (1, 5, 15 min) "
         f"{', '.join(f'{x:.2f}' for x in start)} at the start, {', '.join(f'{x:.2f}' for x in end)} at the end. "
-        f"Workload: {r['workload']}; {r['seconds_per_transport']} s at saturation per transport.\n\n"
+        f"Workload: {r['workload']}; {r.get('rounds', 1)} rounds of {r['seconds_per_transport']} s at saturation "
+        "per transport and tree, interleaved, their counters pooled.\n\n"
         "Microseconds of server CPU per decision, by stage (each stage's entry points timed with a CPU clock "
         "per resumption, nested stages charged exclusively; `transport` is the process's whole CPU time — "
         "HTTP/gRPC, the event loop, every thread — less the named stages and the clocks' own cost, calibrated in "
@@ -412,8 +462,10 @@ def _markdown(r: dict[str, Any]) -> str:
     )
 
 
-def run(out_dir: Path, *, quick: bool = False, baseline: Path | None = None) -> dict[str, Any]:
-    results = measure(baseline=baseline, quick=quick)
+def run(
+    out_dir: Path, *, quick: bool = False, baseline: Path | None = None, rounds: int = ROUNDS
+) -> dict[str, Any]:
+    results = measure(baseline=baseline, quick=quick, rounds=rounds)
     write(out_dir, "budget", results, _markdown(results))
     return results
 
@@ -425,8 +477,11 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results")
     parser.add_argument("--quick", action="store_true", help="a quarter of the durations (a smoke run)")
     parser.add_argument("--baseline", type=Path, help="another source tree (e.g. a worktree of main)")
+    parser.add_argument(
+        "--rounds", type=int, default=ROUNDS, help="interleaved samples per transport and tree"
+    )
     args = parser.parse_args(argv)
-    print(_markdown(run(args.out, quick=args.quick, baseline=args.baseline)))
+    print(_markdown(run(args.out, quick=args.quick, baseline=args.baseline, rounds=args.rounds)))
     return 0
 
 
