@@ -97,12 +97,14 @@ class HistoryEntry(_Model):
 
 def record_json(entry: HistoryEntry) -> str:
     """The entry as stored, what ``model_dump_json(by_alias=True)`` writes, reusing the decision's encoding
-    when it carries one (a gateway response's, shared with its REST body; the decision is the last field)."""
-    shared = getattr(entry.decision, "decision_json", None)
+    when its response has one already (a REST body's; the decision is the last field). Otherwise one pass
+    encodes it all: two passes and a join would cost more than they share."""
+    encoded = getattr(entry.decision, "encoded_decision", None)
+    shared = encoded() if encoded is not None else None
     if shared is None:
         return entry.model_dump_json(by_alias=True)
     head = entry.model_dump_json(by_alias=True, exclude=_DECISION)
-    return f'{head[:-1]},"decision":{shared().decode()}}}'
+    return f'{head[:-1]},"decision":{shared.decode()}}}'
 
 
 _DECISION = {"decision"}

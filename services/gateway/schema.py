@@ -100,6 +100,10 @@ class CheckResponse(Decision):
             self._decision_json = _DECISION_SERIALIZER.to_json(self, by_alias=True)
         return self._decision_json
 
+    def encoded_decision(self) -> bytes | None:
+        """:meth:`decision_json` if it was encoded already (by the REST response), else None."""
+        return self._decision_json
+
     def response_json(self) -> bytes:
         """This response as JSON, byte for byte what ``model_dump_json(by_alias=True)`` writes (the trace id
         is the last field), built from :meth:`decision_json`."""

@@ -24,7 +24,6 @@ async def test_the_response_and_the_record_are_pydantics_encodings() -> None:
         await _decide(core),  # a violation, revised
         await _decide(core, seq=2, timestamp=0.5, environment={"traffic_light": "green"}),
     ]:
-        assert response.response_json() == response.model_dump_json(by_alias=True).encode()
         entry = HistoryEntry(
             seq=response.seq,
             at=time.time(),
@@ -33,7 +32,11 @@ async def test_the_response_and_the_record_are_pydantics_encodings() -> None:
             decision=response,
         )
         assert entry.decision is response  # the record holds the response itself, and so its encoding
-        assert record_json(entry) == entry.model_dump_json(by_alias=True)
+        unshared = record_json(entry)  # not encoded yet (a gRPC answer): one pass
+        assert response.encoded_decision() is None
+        assert response.response_json() == response.model_dump_json(by_alias=True).encode()
+        assert response.encoded_decision() is not None  # the REST body's encoding, now shared
+        assert record_json(entry) == unshared == entry.model_dump_json(by_alias=True)
         assert '"trace_id"' not in record_json(entry).partition('"decision":')[2]  # a Decision, as before
 
 
