@@ -60,7 +60,9 @@ async def serve_rest_and_grpc(
 
 def rest_server(app: FastAPI, server: ServerSettings, tls: ServerTls | None) -> uvicorn.Server:
     """The uvicorn server of ``app`` on ``server.host:server.port``, serving HTTPS with ``tls``."""
-    config = uvicorn.Config(app, host=server.host, port=server.port, log_level="info")
+    config = uvicorn.Config(
+        app, host=server.host, port=server.port, log_level="info", access_log=server.access_log
+    )
     if tls is not None:
         config.load()
         config.ssl = tls.rest_context()  # ours: it follows the files as they are reloaded

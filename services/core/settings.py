@@ -38,6 +38,10 @@ class ServerSettings(BaseSettings):
     max_body_bytes: int = Field(default=8 * 1024 * 1024, ge=1024)
     """Largest request body accepted, in bytes (larger ones get 413 before they are parsed)."""
 
+    access_log: bool = True
+    """One log line per HTTP request (uvicorn's access log). Off saves its cost per request (about 50 µs of CPU
+    on a 2-core Xeon) where the metrics and the audit log are enough."""
+
     service_token_file: Path | None = None
     """File holding the service token (a Secret): set on an internal service (logic, perception, revision
     served alone), it answers only callers that send it, the gateway (GUARDAD_GATEWAY_SERVICE_TOKEN_FILE); other

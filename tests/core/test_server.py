@@ -1,0 +1,39 @@
+"""The REST server as ``guardad serve`` builds it (uvicorn over the app): the access log follows its setting."""
+
+from __future__ import annotations
+
+import asyncio
+
+import httpx
+import pytest
+from fastapi import FastAPI
+
+from services.core.server import rest_server
+from services.core.settings import ServerSettings
+from tests.redis_server import free_port
+
+
+@pytest.mark.parametrize("access_log", [True, False])
+async def test_the_access_log_follows_its_setting(
+    access_log: bool, capfd: pytest.CaptureFixture[str]
+) -> None:
+    app = FastAPI()
+
+    @app.get("/ping")
+    async def ping() -> dict[str, bool]:
+        return {"ok": True}
+
+    port = free_port()
+    server = rest_server(app, ServerSettings(port=port, access_log=access_log), None)
+    task = asyncio.create_task(server.serve())
+    try:
+        while not server.started:
+            await asyncio.sleep(0.02)
+        async with httpx.AsyncClient() as client:
+            assert (await client.get(f"http://127.0.0.1:{port}/ping")).status_code == 200
+    finally:
+        server.should_exit = True
+        await task
+    out, err = capfd.readouterr()
+    # uvicorn's access line: '127.0.0.1:PORT - "GET /ping HTTP/1.1" 200'
+    assert ('"GET /ping HTTP/1.1" 200' in out + err) is access_log
