@@ -44,7 +44,15 @@ def extensions() -> list[Any]:
     try:
         # No project mypy config (its pydantic plugin may not be installed in an isolated build environment);
         # what cannot be found is typed Any, which mypyc compiles as ordinary Python objects.
-        return list(mypycify(["--config-file=", "--ignore-missing-imports", *COMPILED], opt_level="3"))
+        # The shared library of the group inside the package (services/logic/_compiled__mypyc...so), not at the
+        # top level: an installed console script (guardad) does not have the source tree's root on sys.path.
+        return list(
+            mypycify(
+                ["--config-file=", "--ignore-missing-imports", *COMPILED],
+                opt_level="3",
+                group_name="services.logic._compiled",
+            )
+        )
     except BaseException as exc:  # mypyc reports type errors by raising SystemExit
         print(f"guardad: mypyc failed ({exc!r}); the logic modules stay pure Python", file=sys.stderr)
         return []

@@ -35,18 +35,19 @@ def stale_extensions() -> list[str]:
     out = []
     for name in COMPILED_MODULES:
         module = importlib.import_module(name)
-        if not _is_extension(module) or module.__file__ is None:
+        if not _is_extension(module):
             continue
-        shim = Path(module.__file__)
-        # mypyc puts the compiled code of all the modules in one shared library (``<hash>__mypyc``) that each
-        # module's small extension loads: the build is as new as the newer of the two.
-        built = [shim.stat().st_mtime]
-        for other, loaded in list(sys.modules.items()):
-            origin = getattr(loaded, "__file__", None)
-            if other.endswith("__mypyc") and origin:
-                built.append(Path(origin).stat().st_mtime)
-        source = shim.with_name(name.rsplit(".", 1)[1] + ".py")
-        if source.is_file() and source.stat().st_mtime > max(built):
+        # The files next to the package's source, not the module's __file__: a module of mypyc's group that
+        # another one of the group imported first gets a __file__ made up from the shared library's folder.
+        package, leaf = name.rsplit(".", 1)
+        folder = Path(importlib.import_module(package).__file__ or "").parent
+        shims = [folder / f"{leaf}{suffix}" for suffix in importlib.machinery.EXTENSION_SUFFIXES]
+        # mypyc puts the compiled code of all the modules in one shared library (setup.py names it
+        # ``services/logic/_compiled__mypyc``) that each module's small extension loads: the build is as new as
+        # the newer of the two.
+        built = [p.stat().st_mtime for p in (*shims, *folder.glob("*__mypyc.*")) if p.is_file()]
+        source = folder / f"{leaf}.py"
+        if built and source.is_file() and source.stat().st_mtime > max(built):
             out.append(name)
     return out
 
