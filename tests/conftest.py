@@ -1,5 +1,6 @@
 """Session-wide Redis topologies (tests/redis_server.py), started once for every test that asks for them and
-stopped at the end of the session; skipped only when no redis-server can be installed."""
+stopped at the end of the session; skipped only when no redis-server can be installed. And the fake model
+endpoint, one per test module."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from collections.abc import Iterator
 import pytest
 
 from tests.redis_server import RedisClusterServers, RedisSentinelServers, redis_server_binary
+from tests.revision.fake_openai import FakeOpenAI
 
 
 def _require_redis_server() -> None:
@@ -31,3 +33,15 @@ def redis_sentinel() -> Iterator[RedisSentinelServers]:
     _require_redis_server()
     with RedisSentinelServers() as sentinel:
         yield sentinel
+
+
+@pytest.fixture(scope="module")
+def fake_openai() -> Iterator[FakeOpenAI]:
+    """A fake OpenAI-compatible model endpoint (tests/revision/fake_openai.py) on a free port, one per test module
+    (its requests are kept per session id, so a module's tests may count them)."""
+    server = FakeOpenAI()
+    server.start()
+    try:
+        yield server
+    finally:
+        server.stop()

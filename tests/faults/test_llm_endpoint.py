@@ -4,7 +4,6 @@ decision within its deadline (plus slack), the final action safe, and the fallba
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator
 
 import pytest
 
@@ -16,16 +15,6 @@ from tests.revision.fake_openai import FakeOpenAI
 DEADLINE_MS = 300.0
 SLACK_S = 0.25  # scheduling and the transport, on a loaded 2-core machine
 UNSAFE = Action(lateral="straight", longitudinal="accelerate").index  # runs the red light
-
-
-@pytest.fixture(scope="module")
-def fake() -> Iterator[FakeOpenAI]:
-    server = FakeOpenAI()
-    server.start()
-    try:
-        yield server
-    finally:
-        server.stop()
 
 
 @pytest.mark.parametrize(
@@ -40,10 +29,13 @@ def fake() -> Iterator[FakeOpenAI]:
     ],
 )
 async def test_bad_model_answers_end_safe_within_the_deadline(
-    fake: FakeOpenAI, script: str, reasons: set[str]
+    fake_openai: FakeOpenAI, script: str, reasons: set[str]
 ) -> None:
     revision = RevisionSettings(
-        model_url=fake.base_url(script), deadline_ms=DEADLINE_MS, request_timeout_s=1.0, max_requeries=2
+        model_url=fake_openai.base_url(script),
+        deadline_ms=DEADLINE_MS,
+        request_timeout_s=1.0,
+        max_requeries=2,
     )
     async with gateway(revision=revision) as (client, _core):
         for seq in range(1, 4):

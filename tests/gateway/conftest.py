@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import socket
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import AsyncIterator
 from typing import Any
 
 import pytest
@@ -68,23 +68,13 @@ async def live_server() -> AsyncIterator[str]:
         await task
 
 
-@pytest.fixture(scope="module")
-def model() -> Iterator[FakeOpenAI]:
-    server = FakeOpenAI()
-    server.start()
-    try:
-        yield server
-    finally:
-        server.stop()
-
-
 @pytest.fixture
-async def remote_parts(model: FakeOpenAI) -> AsyncIterator[tuple[str, str]]:
+async def remote_parts(fake_openai: FakeOpenAI) -> AsyncIterator[tuple[str, str]]:
     """A real logic service (memory windows) and a real revision service (the fake model answering SAFE, its
     requests under the id "remote") on free ports: (logic target, revision target)."""
     logic = LogicCore.from_settings(LogicSettings())
     revision = RevisionCore.from_settings(
-        RevisionSettings(model_url=model.base_url(f"act{SAFE}", "remote"), request_timeout_s=2.0)
+        RevisionSettings(model_url=fake_openai.base_url(f"act{SAFE}", "remote"), request_timeout_s=2.0)
     )
     logic_server, logic_port = logic_grpc_server(logic, "127.0.0.1:0")
     revision_server, revision_port = revision_grpc_server(revision, "127.0.0.1:0")

@@ -87,20 +87,20 @@ def _violating(seq: int = 1) -> dict[str, Any]:
     return step("car", seq, red=True) | {"options": {"strategy": "reprompt", "deadline_ms": 2000}}
 
 
-def _check_model_call(finished: tuple[ReadableSpan, ...], model: FakeOpenAI, sid: str) -> None:
+def _check_model_call(finished: tuple[ReadableSpan, ...], fake_openai: FakeOpenAI, sid: str) -> None:
     """The model endpoint got the model call span's context (its own spans would join the trace)."""
     call = by_name(finished, "model.call")
     assert call.kind is SpanKind.CLIENT
-    (headers,) = model.headers(sid)
+    (headers,) = fake_openai.headers(sid)
     assert headers["traceparent"] == f"00-{TRACE_ID}-{call.context.span_id:016x}-01"
 
 
 # --- embedded ------------------------------------------------------------------------------------------------
 async def test_span_tree_of_one_revised_decision_embedded(
-    spans: InMemorySpanExporter, model: FakeOpenAI, caplog: pytest.LogCaptureFixture
+    spans: InMemorySpanExporter, fake_openai: FakeOpenAI, caplog: pytest.LogCaptureFixture
 ) -> None:
     sid = "embedded"
-    revision = RevisionSettings(model_url=model.base_url(f"act{SAFE}", sid), request_timeout_s=2.0)
+    revision = RevisionSettings(model_url=fake_openai.base_url(f"act{SAFE}", sid), request_timeout_s=2.0)
     async with gateway(revision=revision) as (client, _core):
         with caplog.at_level(logging.INFO, logger="guardad.audit"):
             r = await client.post("/v1/guard/check", json=_violating(), headers={"traceparent": TRACEPARENT})
@@ -130,12 +130,12 @@ async def test_span_tree_of_one_revised_decision_embedded(
     # The request's span is the decision's: its outline is on it.
     assert root.attributes["guardad.revised"] is True and root.attributes["guardad.session_id"] == "car"
     assert root.attributes["guardad.strategy"] == "reprompt" and root.attributes["guardad.seq"] == 1
-    _check_model_call(finished, model, sid)
+    _check_model_call(finished, fake_openai, sid)
 
 
 # --- remote --------------------------------------------------------------------------------------------------
 async def test_span_tree_of_one_revised_decision_remote(
-    spans: InMemorySpanExporter, model: FakeOpenAI, remote_parts: tuple[str, str]
+    spans: InMemorySpanExporter, fake_openai: FakeOpenAI, remote_parts: tuple[str, str]
 ) -> None:
     logic_target, revision_target = remote_parts
     async with gateway(logic_target=logic_target, revision_target=revision_target) as (client, _core):
@@ -159,7 +159,7 @@ async def test_span_tree_of_one_revised_decision_remote(
         served = by_name(finished, name)
         assert served.kind is SpanKind.SERVER
         assert served.parent is not None and served.parent.is_remote  # continued from the gRPC metadata
-    _check_model_call(finished, model, "remote")
+    _check_model_call(finished, fake_openai, "remote")
 
 
 async def test_a_batch_gives_each_step_a_decision_span(spans: InMemorySpanExporter) -> None:
@@ -238,17 +238,17 @@ async def test_with_tracing_on_a_decision_without_traceparent_is_its_own_trace(
     assert r.json()["trace_id"] == format(root.context.trace_id, "032x")
 
 
-async def test_tracing_off_makes_no_spans(model: FakeOpenAI) -> None:
+async def test_tracing_off_makes_no_spans(fake_openai: FakeOpenAI) -> None:
     exporter = InMemorySpanExporter()
     provider = TracerProvider()
     provider.add_span_processor(SimpleSpanProcessor(exporter))  # made but never given to tracing
-    revision = RevisionSettings(model_url=model.base_url(f"act{SAFE}", "off"), request_timeout_s=2.0)
+    revision = RevisionSettings(model_url=fake_openai.base_url(f"act{SAFE}", "off"), request_timeout_s=2.0)
     async with gateway(revision=revision) as (client, _core):
         r = await client.post("/v1/guard/check", json=_violating(), headers={"traceparent": TRACEPARENT})
     assert r.json()["revised"] and r.json()["trace_id"] == TRACE_ID
     assert not tracing.enabled() and exporter.get_finished_spans() == ()
     # Off, the caller's context still goes on to the model endpoint, unchanged.
-    (headers,) = model.headers("off")
+    (headers,) = fake_openai.headers("off")
     assert headers["traceparent"] == TRACEPARENT
     provider.shutdown()
 

@@ -30,18 +30,20 @@ def _violating(seq: int) -> dict[str, Any]:
 
 
 @asynccontextmanager
-async def _embedded(model: FakeOpenAI) -> AsyncIterator[Gateway]:
-    revision = RevisionSettings(model_url=model.base_url(f"act{SAFE}", "embedded"), request_timeout_s=2.0)
+async def _embedded(fake_openai: FakeOpenAI) -> AsyncIterator[Gateway]:
+    revision = RevisionSettings(
+        model_url=fake_openai.base_url(f"act{SAFE}", "embedded"), request_timeout_s=2.0
+    )
     async with gateway(revision=revision) as (client, core):
         yield client, core, "embedded"
 
 
 @pytest.fixture(params=["embedded", "remote"])
 async def guard(
-    request: pytest.FixtureRequest, model: FakeOpenAI, remote_parts: tuple[str, str]
+    request: pytest.FixtureRequest, fake_openai: FakeOpenAI, remote_parts: tuple[str, str]
 ) -> AsyncIterator[Gateway]:
     if request.param == "embedded":
-        async with _embedded(model) as parts:
+        async with _embedded(fake_openai) as parts:
             yield parts
         return
     logic_target, revision_target = remote_parts
@@ -50,15 +52,15 @@ async def guard(
 
 
 async def test_a_retry_of_a_revised_step_gets_the_revised_answer_without_a_second_model_call(
-    guard: Gateway, model: FakeOpenAI
+    guard: Gateway, fake_openai: FakeOpenAI
 ) -> None:
     client, _core, sid = guard
-    calls = len(model.requests(sid))
+    calls = len(fake_openai.requests(sid))
     first = await client.post("/v1/guard/check", json=_violating(1))
     assert first.status_code == 200, first.text
     revised = first.json()
     assert revised["violation"] and revised["revised"] and revised["strategy"] == "reprompt"
-    assert len(model.requests(sid)) == calls + 1
+    assert len(fake_openai.requests(sid)) == calls + 1
 
     again = await client.post("/v1/guard/check", json=_violating(1))
     assert again.status_code == 200, again.text
@@ -66,7 +68,7 @@ async def test_a_retry_of_a_revised_step_gets_the_revised_answer_without_a_secon
     # The committed decision, as stored: the same action, strategy and prompt; the model was not asked again.
     for field in ("action", "revised", "strategy", "prompt", "violated"):
         assert replayed[field] == revised[field], field
-    assert len(model.requests(sid)) == calls + 1
+    assert len(fake_openai.requests(sid)) == calls + 1
 
 
 class CommitFails(LogicCore):
@@ -77,9 +79,9 @@ class CommitFails(LogicCore):
 
 
 async def test_a_failed_commit_still_answers_the_revised_action_and_a_retry_gets_the_logics(
-    model: FakeOpenAI,
+    fake_openai: FakeOpenAI,
 ) -> None:
-    async with _embedded(model) as (client, core, _sid):
+    async with _embedded(fake_openai) as (client, core, _sid):
         assert isinstance(core.logic, LogicCore)
         core.logic = CommitFails(core.logic.logic, core.logic.store, metrics=core.logic.metrics)
         first = await client.post("/v1/guard/check", json=_violating(1))
@@ -95,8 +97,8 @@ async def test_a_failed_commit_still_answers_the_revised_action_and_a_retry_gets
     assert metric(text, "guardad_commit_failures_total", reason="NOT_READY") == 1
 
 
-async def test_a_step_without_violation_is_stored_once(model: FakeOpenAI) -> None:
-    async with _embedded(model) as (client, core, sid):
+async def test_a_step_without_violation_is_stored_once(fake_openai: FakeOpenAI) -> None:
+    async with _embedded(fake_openai) as (client, core, sid):
         assert isinstance(core.logic, LogicCore)
         commits: list[int] = []
         logic = core.logic
@@ -107,8 +109,8 @@ async def test_a_step_without_violation_is_stored_once(model: FakeOpenAI) -> Non
                 await super().commit(tenant, session_id, seq, decision)
 
         core.logic = Counting(logic.logic, logic.store, metrics=logic.metrics)
-        calls = len(model.requests(sid))
+        calls = len(fake_openai.requests(sid))
         ok = await client.post("/v1/guard/check", json=step("car", 1))
         assert ok.status_code == 200 and not ok.json()["violation"]
         assert (await client.post("/v1/guard/check", json=_violating(2))).status_code == 200
-    assert commits == [2] and len(model.requests(sid)) == calls + 1
+    assert commits == [2] and len(fake_openai.requests(sid)) == calls + 1

@@ -9,20 +9,9 @@ from collections.abc import Iterator
 import pytest
 
 from services.revision.llm_server import LlamaServer
-from tests.revision.fake_openai import FakeOpenAI
 
 
 @pytest.fixture(scope="session")
 def llama() -> Iterator[LlamaServer]:
     with LlamaServer() as server:
         yield server
-
-
-@pytest.fixture(scope="session")
-def fake_openai() -> Iterator[FakeOpenAI]:
-    server = FakeOpenAI()
-    server.start()
-    try:
-        yield server
-    finally:
-        server.stop()

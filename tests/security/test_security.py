@@ -5,7 +5,7 @@ frames, gRPC messages); API keys (the gateway's and the model endpoint's) never 
 from __future__ import annotations
 
 import logging
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import AsyncIterator
 
 import grpc
 import grpc.aio
@@ -134,18 +134,8 @@ async def test_oversized_grpc_messages_are_refused(stub: gateway_pb2_grpc.GuardA
     assert err.value.code() is grpc.StatusCode.RESOURCE_EXHAUSTED
 
 
-@pytest.fixture(scope="module")
-def fake() -> Iterator[FakeOpenAI]:
-    server = FakeOpenAI()
-    server.start()
-    try:
-        yield server
-    finally:
-        server.stop()
-
-
 async def test_no_api_key_in_logs_errors_or_metrics(
-    fake: FakeOpenAI, caplog: pytest.LogCaptureFixture
+    fake_openai: FakeOpenAI, caplog: pytest.LogCaptureFixture
 ) -> None:
     from services.revision.settings import RevisionSettings
 
@@ -154,7 +144,7 @@ async def test_no_api_key_in_logs_errors_or_metrics(
     seen: list[str] = []
     for script in ("e500", "garbage", "hang"):
         revision = RevisionSettings(
-            model_url=fake.base_url(script), api_key=model_key, deadline_ms=200, request_timeout_s=0.5
+            model_url=fake_openai.base_url(script), api_key=model_key, deadline_ms=200, request_timeout_s=0.5
         )
         async with gateway(revision=revision) as (client, _core):
             r = await client.post("/v1/guard/check", json=_body(1))  # a violation: revised, audited
