@@ -7,7 +7,6 @@ import asyncio
 import os
 import subprocess
 import sys
-import time
 from collections.abc import AsyncIterator
 from pathlib import Path
 
@@ -32,6 +31,7 @@ from services.logic.grpc_service import create_grpc_server as logic_grpc_server
 from services.logic.rules import rules_version
 from services.logic.settings import DEFAULT_RULES, LogicSettings
 from services.proto_gen.guardad.v1 import gateway_pb2_grpc, types_pb2
+from tests.multi_worker import FRESH_CONNECTIONS, settle, versions
 from tests.redis_server import ensure_redis_url, free_port, unique_prefix
 
 RULES_A = DEFAULT_RULES.read_text(encoding="utf-8")
@@ -166,40 +166,23 @@ async def test_reload_on_a_multi_worker_gateway_reaches_every_worker(tmp_path: P
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
-    fresh = httpx.Limits(max_keepalive_connections=0)  # a connection per request: both workers answer
+    a, b = rules_version(RULES_A), rules_version(RULES_B)
     try:
         async with httpx.AsyncClient(
-            base_url=f"http://127.0.0.1:{port}", timeout=5.0, limits=fresh
+            base_url=f"http://127.0.0.1:{port}", timeout=5.0, limits=FRESH_CONNECTIONS
         ) as client:
-
-            async def versions(n: int) -> set[str]:
-                return {(await client.get("/v1/rules", headers=TENANT)).json()["version"] for _ in range(n)}
-
-            async def settle(want: str, timeout_s: float) -> set[str]:
-                deadline, seen = time.monotonic() + timeout_s, set()
-                while time.monotonic() < deadline:
-                    try:
-                        seen = await versions(16)
-                    except httpx.TransportError:
-                        seen = set()
-                    if seen == {want}:
-                        break
-                    assert proc.poll() is None, "the server exited"
-                    await asyncio.sleep(0.2)
-                return seen
-
-            assert await settle(rules_version(RULES_A), 90.0) == {rules_version(RULES_A)}
+            assert await settle(client, "/v1/rules", a, proc, 90.0, headers=TENANT) == {a}
             await asyncio.sleep(2.0)  # both workers up (each binds the port when it is ready)
             path.write_text(RULES_B, encoding="utf-8")
             reloaded = await client.post("/v1/rules:reload", headers=ADMIN)
             assert reloaded.status_code == 200 and reloaded.json()["version"] == rules_version(RULES_B)
-            assert await settle(rules_version(RULES_B), 20.0) == {rules_version(RULES_B)}
+            assert await settle(client, "/v1/rules", b, proc, 20.0, headers=TENANT) == {b}
 
             path.write_text(RULES_B + '\nconstraint Bad hard : Stop "x"\n', encoding="utf-8")
             rejected = await client.post("/v1/rules:reload", headers=ADMIN)
             assert rejected.status_code == 400 and rejected.json()["error"] == "RuleError"
             await asyncio.sleep(1.0)
-            assert await versions(24) == {rules_version(RULES_B)}  # no worker took the bad file
+            assert await versions(client, "/v1/rules", 24, TENANT) == {b}  # no worker took the bad file
     finally:
         proc.terminate()
         proc.wait(timeout=30)

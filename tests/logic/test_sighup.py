@@ -15,6 +15,7 @@ import httpx
 
 from services.logic.rules import rules_version
 from services.logic.settings import DEFAULT_RULES
+from tests.multi_worker import FRESH_CONNECTIONS, settle
 from tests.redis_server import ensure_redis_url, free_port, unique_prefix
 
 RULES_A = DEFAULT_RULES.read_text(encoding="utf-8")
@@ -102,37 +103,16 @@ async def test_sighup_to_a_multi_worker_server_reloads_every_worker(tmp_path: Pa
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
-    # A fresh connection per request, so requests spread over both workers (SO_REUSEPORT).
-    fresh = httpx.Limits(max_keepalive_connections=0)
+    a, b = rules_version(RULES_A), rules_version(RULES_B)
     try:
         async with httpx.AsyncClient(
-            base_url=f"http://127.0.0.1:{port}", timeout=5.0, limits=fresh
+            base_url=f"http://127.0.0.1:{port}", timeout=5.0, limits=FRESH_CONNECTIONS
         ) as client:
-
-            async def versions(n: int) -> set[str]:
-                return {(await client.get("/v1/logic/rules")).json()["version"] for _ in range(n)}
-
-            deadline = time.monotonic() + 90
-            while time.monotonic() < deadline:
-                try:
-                    if await versions(8) == {rules_version(RULES_A)}:
-                        break
-                except httpx.TransportError:
-                    pass
-                assert proc.poll() is None, "the server exited"
-                await asyncio.sleep(0.2)
+            assert await settle(client, "/v1/logic/rules", a, proc, 90.0, n=8) == {a}
             await asyncio.sleep(2.0)  # both workers up (each one binds the port when it is ready)
             path.write_text(RULES_B, encoding="utf-8")
             proc.send_signal(signal.SIGHUP)
-            deadline = time.monotonic() + 20
-            seen: set[str] = set()
-            while time.monotonic() < deadline:
-                seen = await versions(24)
-                if seen == {rules_version(RULES_B)}:
-                    break
-                await asyncio.sleep(0.2)
-            assert seen == {rules_version(RULES_B)}
-            assert proc.poll() is None
+            assert await settle(client, "/v1/logic/rules", b, proc, 20.0, n=24) == {b}
     finally:
         proc.terminate()
         proc.wait(timeout=30)
