@@ -18,7 +18,7 @@ node's one connection, as in standalone mode.
 from __future__ import annotations
 
 import asyncio
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 from urllib.parse import unquote, urlparse
 
@@ -101,13 +101,16 @@ class PipelinedCluster:
         if len(args) < 2:
             replies = await asyncio.gather(*(n.execute(*args) for n in await self._all_masters()))
             return replies[0]
-        return await self._on_owner(args[1], lambda node: node.execute(*args), args, None)
+        return await self._on_owner(args[1], lambda node: node.execute(*args), lambda: args, None)
 
     async def run_script(self, script: LuaScript, keys: Sequence[Arg], args: Sequence[Arg]) -> Any:
         """EVALSHA on the master of ``keys[0]`` (every key of a call shares a slot), loading the script there
         when that node does not know it."""
         return await self._on_owner(
-            keys[0], lambda node: node.run_script(script, keys, args), _evalsha((script, keys, args)), script
+            keys[0],
+            lambda node: node.run_script(script, keys, args),
+            lambda: _evalsha((script, keys, args)),
+            script,
         )
 
     async def run_scripts(self, calls: Sequence[ScriptCall]) -> list[Any]:
@@ -147,7 +150,11 @@ class PipelinedCluster:
             await node.close()
 
     # --- routing ---------------------------------------------------------------------------------------------
-    async def _on_owner(self, key: Arg, call: Any, command: tuple[Arg, ...], script: LuaScript | None) -> Any:
+    async def _on_owner(
+        self, key: Arg, call: Any, command_of: Callable[[], tuple[Arg, ...]], script: LuaScript | None
+    ) -> Any:
+        """``call`` on the master of ``key``'s slot; ``command_of`` gives the command as sent, needed only to
+        resend it after an ASK."""
         (owner,) = await self._owners_of([key])
         try:
             return await call(self._node(owner))
@@ -163,7 +170,7 @@ class PipelinedCluster:
             if exc.code == "ASK":
                 # The slot is moving: this one command goes to the target, announced by ASKING (and the
                 # script loaded there first if the target does not know it: NOSCRIPT ran nothing).
-                target = self._node(self._redirected(exc))
+                target, command = self._node(self._redirected(exc)), command_of()
                 reply = (await target.execute_many([("ASKING",), command]))[-1]
                 if isinstance(reply, RespError) and reply.code == "NOSCRIPT" and script is not None:
                     await target.execute("SCRIPT", "LOAD", script.source)
