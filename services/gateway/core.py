@@ -105,7 +105,7 @@ class GatewayCore:
             decision = result.decision
         else:
             # One transaction order, in process and remote alike: decide and append (the logic's decision,
-            # already safe), then revise, then commit the final decision over the stored one. See commit().
+            # already safe), then revise, then commit the final decision over the stored one (see _commit).
             logic_started = time.perf_counter()
             with tracing.span("logic"):
                 result = await self.logic.update(tenant, step, order=options.n)
