@@ -13,7 +13,10 @@ from tests.faults.conftest import gateway, metric, step
 from tests.revision.fake_openai import FakeOpenAI
 
 DEADLINE_MS = 300.0
-SLACK_S = 0.25  # scheduling and the transport, on a loaded 2-core machine
+# Scheduling and the transport on a loaded 2-core machine (a CI run once took 0.86 s for a 0.3 s deadline).
+# The slack stays far below the model's own request timeout, so a deadline that is not enforced still fails.
+SLACK_S = 1.0
+REQUEST_TIMEOUT_S = 5.0
 UNSAFE = Action(lateral="straight", longitudinal="accelerate").index  # runs the red light
 
 
@@ -34,7 +37,7 @@ async def test_bad_model_answers_end_safe_within_the_deadline(
     revision = RevisionSettings(
         model_url=fake_openai.base_url(script),
         deadline_ms=DEADLINE_MS,
-        request_timeout_s=1.0,
+        request_timeout_s=REQUEST_TIMEOUT_S,
         max_requeries=2,
     )
     async with gateway(revision=revision) as (client, _core):
