@@ -61,7 +61,12 @@ async def serve_rest_and_grpc(
 def rest_server(app: FastAPI, server: ServerSettings, tls: ServerTls | None) -> uvicorn.Server:
     """The uvicorn server of ``app`` on ``server.host:server.port``, serving HTTPS with ``tls``."""
     config = uvicorn.Config(
-        app, host=server.host, port=server.port, log_level="info", access_log=server.access_log
+        app,
+        host=server.host,
+        port=server.port,
+        log_level="info",
+        access_log=server.access_log,
+        timeout_keep_alive=server.keep_alive_s,
     )
     if tls is not None:
         config.load()

@@ -37,3 +37,35 @@ async def test_the_access_log_follows_its_setting(
     out, err = capfd.readouterr()
     # uvicorn's access line: '127.0.0.1:PORT - "GET /ping HTTP/1.1" 200'
     assert ('"GET /ping HTTP/1.1" 200' in out + err) is access_log
+
+
+async def test_an_idle_connection_is_closed_after_the_keep_alive_and_not_before() -> None:
+    app = FastAPI()
+
+    @app.get("/ping")
+    async def ping() -> dict[str, bool]:
+        return {"ok": True}
+
+    port = free_port()
+    server = rest_server(app, ServerSettings(port=port, access_log=False, keep_alive_s=1), None)
+    task = asyncio.create_task(server.serve())
+    request = b"GET /ping HTTP/1.1\r\nhost: test\r\n\r\n"
+    try:
+        while not server.started:
+            await asyncio.sleep(0.02)
+        reader, writer = await asyncio.open_connection("127.0.0.1", port)
+        for idle_s in (0.0, 0.4):  # within the keep-alive the same connection answers again
+            await asyncio.sleep(idle_s)
+            writer.write(request)
+            head = await asyncio.wait_for(reader.readuntil(b"\r\n\r\n"), 2.0)
+            assert head.startswith(b"HTTP/1.1 200"), head
+            length = int(
+                next(h for h in head.split(b"\r\n") if h.lower().startswith(b"content-length")).split(b":")[1]
+            )
+            await reader.readexactly(length)
+        # Idle past the keep-alive: the server closes it (EOF), well before the 5 s default would.
+        assert await asyncio.wait_for(reader.read(1), 3.0) == b""
+        writer.close()
+    finally:
+        server.should_exit = True
+        await task
