@@ -42,11 +42,11 @@ class ServerSettings(BaseSettings):
     """One log line per HTTP request (uvicorn's access log). Off saves its cost per request (about 50 µs of CPU
     on a 2-core Xeon) where the metrics and the audit log are enough."""
 
-    keep_alive_s: int = Field(default=5, ge=1, le=3600)
-    """Seconds an idle HTTP keep-alive connection stays open (uvicorn's timeout_keep_alive). A client or load
-    balancer that keeps idle connections longer than this may send a request just as the server closes one and
-    get a connection error (retry it: an identical retry of a step gets the same decision); set this above their
-    idle timeout."""
+    keep_alive_s: int = Field(default=75, ge=1, le=3600)
+    """Seconds an idle HTTP keep-alive connection stays open (uvicorn's timeout_keep_alive). It must exceed the
+    idle time of the clients and load balancers in front (httpx keeps idle connections 5 s, an AWS ALB 60 s):
+    at equal times a client may send a request just as the server closes the connection, and get a connection
+    error with no answer (uvicorn's own 5 s did that to httpx clients)."""
 
     service_token_file: Path | None = None
     """File holding the service token (a Secret): set on an internal service (logic, perception, revision

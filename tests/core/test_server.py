@@ -63,7 +63,7 @@ async def test_an_idle_connection_is_closed_after_the_keep_alive_and_not_before(
                 next(h for h in head.split(b"\r\n") if h.lower().startswith(b"content-length")).split(b":")[1]
             )
             await reader.readexactly(length)
-        # Idle past the keep-alive: the server closes it (EOF), well before the 5 s default would.
+        # Idle past the keep-alive: the server closes it (EOF), well before the 75 s default would.
         assert await asyncio.wait_for(reader.read(1), 3.0) == b""
         writer.close()
     finally:
