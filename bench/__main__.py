@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 
 PARTS = ["logic", "state", "perception", "revision", "gateway", "budget", "tls", "failover", "tracing"]
-BY_NAME_ONLY = ["scaleout"]  # 1, 2 and 4 gateway processes on standalone Redis and a Cluster: ~10 minutes
+BY_NAME_ONLY = ["scaleout"]  # 1, 2 and 4 gateway processes on standalone Redis and a Cluster: 2.5-10 minutes
 
 
 def main() -> int:
