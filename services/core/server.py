@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import gc
 import logging
 import signal
 import socket
@@ -38,6 +39,7 @@ async def serve_rest_and_grpc(
     :mod:`services.core.tracing`)."""
     if reload is not None:
         on_sighup(reload)
+    configure_gc(server)
     tracing.configure(service=name)
     try:
         tls = ServerTls.from_settings(server)
@@ -56,6 +58,12 @@ async def serve_rest_and_grpc(
     finally:
         await close()
         tracing.shutdown()
+
+
+def configure_gc(server: ServerSettings) -> None:
+    """The garbage collector's young-generation threshold from ``server`` (the older generations' stay)."""
+    _, middle, old = gc.get_threshold()
+    gc.set_threshold(server.gc_young_threshold, middle, old)
 
 
 def rest_server(app: FastAPI, server: ServerSettings, tls: ServerTls | None) -> uvicorn.Server:

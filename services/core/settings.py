@@ -48,6 +48,14 @@ class ServerSettings(BaseSettings):
     at equal times a client may send a request just as the server closes the connection, and get a connection
     error with no answer (uvicorn's own 5 s did that to httpx clients)."""
 
+    gc_young_threshold: int = Field(default=10_000, ge=100, le=1_000_000)
+    """Net allocations of tracked objects between two collections of the garbage collector's youngest
+    generation (CPython's first threshold, set when the server starts; CPython's own default is 700). A decision
+    allocates thousands of objects, nearly all freed at once by reference counting, but at 700 the requests in
+    flight keep crossing the threshold, and each collection walks every object alive then and promotes the
+    survivors: 178 young collections per 1,000 REST decisions, 79 µs of CPU per decision (bench/budget.py). At
+    10,000: 0.5 collections and 3 µs, for a little more memory held by cyclic garbage between collections."""
+
     service_token_file: Path | None = None
     """File holding the service token (a Secret): set on an internal service (logic, perception, revision
     served alone), it answers only callers that send it, the gateway (GUARDAD_GATEWAY_SERVICE_TOKEN_FILE); other

@@ -47,12 +47,15 @@ class GatewayEdge:
 
     async def _measured(self, scope: Scope, receive: Receive, send: Send) -> None:
         started = time.perf_counter()
-        status = 500
+        recorded = False
 
         async def record(message: Message) -> None:
-            nonlocal status
-            if message["type"] == "http.response.start":
-                status = message["status"]
+            # Counted before the response leaves: a client that has its answer finds it in /metrics (on any
+            # worker), and the latency is to the response's start.
+            nonlocal recorded
+            if message["type"] == "http.response.start" and not recorded:
+                recorded = True
+                self._observe(scope, message["status"], started)
             await send(message)
 
         try:
@@ -62,16 +65,18 @@ class GatewayEdge:
             else:
                 await self.limited(scope, receive, record)
         finally:
-            route = scope.get("route")
-            path = getattr(route, "path", None) or "unmatched"
-            latency = self._latency.get((path, status))
-            if latency is None:
-                latency = self._latency[path, status] = self.metrics.requests.labels(
-                    "rest", path, str(status)
-                )
-            latency.observe(time.perf_counter() - started)
-            if status >= 400:
-                self.metrics.errors.labels("rest", http_error_reason(status)).inc()
+            if not recorded:  # no response was started: the server failed it
+                self._observe(scope, 500, started)
+
+    def _observe(self, scope: Scope, status: int, started: float) -> None:
+        route = scope.get("route")
+        path = getattr(route, "path", None) or "unmatched"
+        latency = self._latency.get((path, status))
+        if latency is None:
+            latency = self._latency[path, status] = self.metrics.requests.labels("rest", path, str(status))
+        latency.observe(time.perf_counter() - started)
+        if status >= 400:
+            self.metrics.errors.labels("rest", http_error_reason(status)).inc()
 
     async def _hot(self, scope: Scope, receive: Receive, send: Send) -> None:
         """Read the body (within the limit) and let the hot handler answer, or the framework after it."""

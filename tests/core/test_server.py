@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import asyncio
+import gc
 
 import httpx
 import pytest
 from fastapi import FastAPI
 
-from services.core.server import rest_server
+from services.core.server import configure_gc, rest_server
 from services.core.settings import ServerSettings
 from tests.redis_server import free_port
 
@@ -69,3 +70,14 @@ async def test_an_idle_connection_is_closed_after_the_keep_alive_and_not_before(
     finally:
         server.should_exit = True
         await task
+
+
+def test_the_young_generation_threshold_follows_its_setting_and_the_older_ones_stay() -> None:
+    before = gc.get_threshold()
+    try:
+        configure_gc(ServerSettings(gc_young_threshold=12_345))
+        assert gc.get_threshold() == (12_345, before[1], before[2])
+    finally:
+        gc.set_threshold(*before)
+    with pytest.raises(ValueError, match="gc_young_threshold"):
+        ServerSettings(gc_young_threshold=0)  # 0 would switch automatic collection off

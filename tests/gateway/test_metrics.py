@@ -5,6 +5,7 @@ and stream steps included; guardad_build_info reports the server and rules versi
 from __future__ import annotations
 
 import asyncio
+import json
 from collections.abc import AsyncIterator
 from dataclasses import dataclass
 from typing import Any
@@ -140,3 +141,60 @@ async def test_build_info_reports_the_server_and_rules_version(both: Both) -> No
     text = (await both.http.get("/metrics")).text
     line = f'guardad_build_info{{rules_version="{LOGIC.rules.version}",version="{SERVER_VERSION}"}} 1.0'
     assert line in text
+
+
+@pytest.mark.parametrize(
+    ("body", "status", "reason"), [(b'{"seq": 1}', 400, "INVALID_INPUT"), (None, 200, None)]
+)
+async def test_a_request_is_counted_before_its_response_starts(
+    body: bytes | None, status: int, reason: str | None
+) -> None:
+    """A client that has its answer finds it in /metrics, also on another worker that it scrapes at once."""
+    core = make_core()
+    app = create_app(ServerSettings(), core)
+    payload = body if body is not None else json.dumps(RED).encode()
+    scope = {
+        "type": "http",
+        "asgi": {"version": "3.0"},
+        "http_version": "1.1",
+        "method": "POST",
+        "scheme": "http",
+        "path": "/v1/guard/check",
+        "raw_path": b"/v1/guard/check",
+        "root_path": "",
+        "query_string": b"",
+        "headers": [
+            (b"authorization", f"Bearer {KEYS['acme']}".encode()),
+            (b"content-type", b"application/json"),
+            (b"content-length", str(len(payload)).encode()),
+        ],
+        "client": ("127.0.0.1", 50000),
+        "server": ("127.0.0.1", 8080),
+    }
+    sent = False
+
+    async def receive() -> dict[str, Any]:
+        nonlocal sent
+        if sent:
+            await asyncio.sleep(3600)  # no disconnect while the app answers
+        sent = True
+        return {"type": "http.request", "body": payload, "more_body": False}
+
+    seen_at_start: dict[str, float | None] = {}
+
+    async def send(message: dict[str, Any]) -> None:
+        if message["type"] == "http.response.start":
+            assert message["status"] == status
+            registry = core.metrics.registry
+            labels = {"transport": "rest", "method": "/v1/guard/check", "status": str(status)}
+            seen_at_start["requests"] = registry.get_sample_value("guardad_request_seconds_count", labels)
+            seen_at_start["errors"] = registry.get_sample_value(
+                "guardad_errors_total", {"transport": "rest", "error": reason or "INVALID_INPUT"}
+            )
+
+    try:
+        await app(scope, receive, send)
+    finally:
+        await core.close()
+    assert seen_at_start["requests"] == 1
+    assert seen_at_start["errors"] == (1 if reason else None)
