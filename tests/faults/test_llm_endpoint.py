@@ -3,6 +3,7 @@ decision within its deadline (plus slack), the final action safe, and the fallba
 
 from __future__ import annotations
 
+import gc
 import time
 
 import pytest
@@ -42,6 +43,7 @@ async def test_bad_model_answers_end_safe_within_the_deadline(
     )
     async with gateway(revision=revision) as (client, _core):
         for seq in range(1, 4):
+            gc.collect()  # a full collection of this long test process's heap must not fall inside the timing
             started = time.monotonic()
             r = await client.post(
                 "/v1/guard/check",

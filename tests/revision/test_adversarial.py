@@ -5,6 +5,7 @@ scoring by logprobs; the LLM prompt generator's fallback; adapters that misbehav
 from __future__ import annotations
 
 import asyncio
+import gc
 import json
 import time
 from collections.abc import AsyncIterator, Sequence
@@ -43,6 +44,7 @@ def _core(url: str, **settings: Any) -> RevisionCore:
 async def _revise(
     core: RevisionCore, deadline_ms: float = 1000.0, **kwargs: Any
 ) -> tuple[RevisionResult, float]:
+    gc.collect()  # a full collection of this long test process's heap must not fall inside the timed call
     started = time.monotonic()
     result = await core.revise(request(deadline_ms=deadline_ms, **kwargs))
     elapsed = time.monotonic() - started
