@@ -39,7 +39,7 @@ async def serve_rest_and_grpc(
     :mod:`services.core.tracing`)."""
     if reload is not None:
         on_sighup(reload)
-    configure_gc(server)
+    configure_gc(server)  # the core and the app are built by now
     tracing.configure(service=name)
     try:
         tls = ServerTls.from_settings(server)
@@ -61,7 +61,12 @@ async def serve_rest_and_grpc(
 
 
 def configure_gc(server: ServerSettings) -> None:
-    """The garbage collector's young-generation threshold from ``server`` (the older generations' stay)."""
+    """Set the garbage collector up for serving, once the service's core and app are built: what exists by
+    now (modules, rules, models, routes: 100k+ objects) lives as long as the process, so it is frozen out of the
+    collector's full passes, each of which would walk it again inside whichever request triggered it (about
+    1 ms per decision on average, bench/budget.py); and the young generation's threshold is ``server``'s (the
+    older generations' stay)."""
+    gc.freeze()
     _, middle, old = gc.get_threshold()
     gc.set_threshold(server.gc_young_threshold, middle, old)
 

@@ -9,7 +9,7 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
 class ServerSettings(BaseSettings):
-    """Network settings of a GuardAD server process. Environment prefix ``GUARDAD_``."""
+    """Network and process settings of a GuardAD server process. Environment prefix ``GUARDAD_``."""
 
     model_config = SettingsConfigDict(
         env_prefix="GUARDAD_", extra="ignore", frozen=True, use_attribute_docstrings=True

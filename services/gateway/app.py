@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import gc
 import logging
 from functools import partial
 from typing import TYPE_CHECKING
@@ -134,10 +133,6 @@ def state_is_shared(gateway: GatewaySettings | None = None, logic: LogicSettings
 async def serve(server: ServerSettings) -> None:
     """The gateway: REST on ``server.port`` and gRPC on ``server.grpc_port`` until stopped."""
     core = await build_gateway()
-    # What is built by now (modules, rules, models: 100k+ objects) lives as long as the process: take it out
-    # of the collector's full passes, each of which would walk it again inside whichever decision triggered
-    # it (about 1 ms per decision on average, measured by bench/budget.py).
-    gc.freeze()
     await serve_rest_and_grpc(
         "gateway",
         server,

@@ -72,12 +72,15 @@ async def test_an_idle_connection_is_closed_after_the_keep_alive_and_not_before(
         await task
 
 
-def test_the_young_generation_threshold_follows_its_setting_and_the_older_ones_stay() -> None:
+def test_serving_freezes_what_is_built_and_sets_the_young_threshold_only() -> None:
     before = gc.get_threshold()
+    gc.unfreeze()
     try:
         configure_gc(ServerSettings(gc_young_threshold=12_345))
         assert gc.get_threshold() == (12_345, before[1], before[2])
+        assert gc.get_freeze_count() > 10_000  # this process's modules and objects, out of the full passes
     finally:
+        gc.unfreeze()
         gc.set_threshold(*before)
     with pytest.raises(ValueError, match="gc_young_threshold"):
         ServerSettings(gc_young_threshold=0)  # 0 would switch automatic collection off

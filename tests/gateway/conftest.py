@@ -5,11 +5,12 @@ from __future__ import annotations
 
 import asyncio
 import socket
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from typing import Any
 
 import pytest
 import uvicorn
+from starlette.types import Message
 
 from services.core.domain import Action
 from services.core.settings import ServerSettings
@@ -87,3 +88,42 @@ async def remote_parts(fake_openai: FakeOpenAI) -> AsyncIterator[tuple[str, str]
         await logic_server.stop(0)
         await logic.close()
         await revision.close()
+
+
+async def asgi_post(
+    app: Any,
+    chunks: list[bytes],
+    headers: list[tuple[bytes, bytes]],
+    on_send: Callable[[Message], None] | None = None,
+) -> list[Message]:
+    """One POST /v1/guard/check through the ASGI app with its body in ``chunks`` (chunked unless ``headers``
+    give a content-length); the messages it sent, each passed to ``on_send`` first, as it is sent."""
+    pending = [
+        {"type": "http.request", "body": c, "more_body": i < len(chunks) - 1} for i, c in enumerate(chunks)
+    ]
+    sent: list[Message] = []
+
+    async def receive() -> Message:
+        return pending.pop(0) if pending else {"type": "http.disconnect"}
+
+    async def send(message: Message) -> None:
+        if on_send is not None:
+            on_send(message)
+        sent.append(message)
+
+    scope = {
+        "type": "http",
+        "asgi": {"version": "3.0"},
+        "http_version": "1.1",
+        "method": "POST",
+        "scheme": "http",
+        "path": "/v1/guard/check",
+        "raw_path": b"/v1/guard/check",
+        "root_path": "",
+        "query_string": b"",
+        "headers": headers,
+        "client": ("127.0.0.1", 1),
+        "server": ("guard", 80),
+    }
+    await app(scope, receive, send)
+    return sent

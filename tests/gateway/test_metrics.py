@@ -15,6 +15,7 @@ import grpc.aio
 import httpx
 import pytest
 import uvicorn
+from starlette.types import Message
 
 from services.core.settings import ServerSettings
 from services.core.version import SERVER_VERSION
@@ -22,7 +23,7 @@ from services.gateway.core import GatewayCore
 from services.gateway.grpc_service import create_grpc_server
 from services.gateway.rest import create_app
 from services.proto_gen.guardad.v1 import gateway_pb2, gateway_pb2_grpc
-from tests.gateway.conftest import KEYS, LOGIC, free_port, make_core
+from tests.gateway.conftest import KEYS, LOGIC, asgi_post, free_port, make_core
 from tests.gateway.test_grpc_service import _step
 
 RED = {
@@ -151,50 +152,24 @@ async def test_a_request_is_counted_before_its_response_starts(
 ) -> None:
     """A client that has its answer finds it in /metrics, also on another worker that it scrapes at once."""
     core = make_core()
-    app = create_app(ServerSettings(), core)
-    payload = body if body is not None else json.dumps(RED).encode()
-    scope = {
-        "type": "http",
-        "asgi": {"version": "3.0"},
-        "http_version": "1.1",
-        "method": "POST",
-        "scheme": "http",
-        "path": "/v1/guard/check",
-        "raw_path": b"/v1/guard/check",
-        "root_path": "",
-        "query_string": b"",
-        "headers": [
-            (b"authorization", f"Bearer {KEYS['acme']}".encode()),
-            (b"content-type", b"application/json"),
-            (b"content-length", str(len(payload)).encode()),
-        ],
-        "client": ("127.0.0.1", 50000),
-        "server": ("127.0.0.1", 8080),
-    }
-    sent = False
-
-    async def receive() -> dict[str, Any]:
-        nonlocal sent
-        if sent:
-            await asyncio.sleep(3600)  # no disconnect while the app answers
-        sent = True
-        return {"type": "http.request", "body": payload, "more_body": False}
-
+    registry = core.metrics.registry
     seen_at_start: dict[str, float | None] = {}
 
-    async def send(message: dict[str, Any]) -> None:
+    def at_start(message: Message) -> None:
         if message["type"] == "http.response.start":
-            assert message["status"] == status
-            registry = core.metrics.registry
             labels = {"transport": "rest", "method": "/v1/guard/check", "status": str(status)}
             seen_at_start["requests"] = registry.get_sample_value("guardad_request_seconds_count", labels)
             seen_at_start["errors"] = registry.get_sample_value(
                 "guardad_errors_total", {"transport": "rest", "error": reason or "INVALID_INPUT"}
             )
 
+    headers = [(b"authorization", f"Bearer {KEYS['acme']}".encode()), (b"content-type", b"application/json")]
     try:
-        await app(scope, receive, send)
+        sent = await asgi_post(
+            create_app(ServerSettings(), core), [body or json.dumps(RED).encode()], headers, at_start
+        )
     finally:
         await core.close()
+    assert sent[0]["status"] == status
     assert seen_at_start["requests"] == 1
     assert seen_at_start["errors"] == (1 if reason else None)

@@ -9,14 +9,13 @@ from typing import Any
 
 import httpx
 import pytest
-from starlette.types import Message
 
 from services.core.settings import ServerSettings
 from services.gateway import rest_hot
 from services.gateway.rest import create_app
 from services.gateway.rest_edge import GatewayEdge
 from services.gateway.rest_hot import parse_check
-from tests.gateway.conftest import auth, make_core
+from tests.gateway.conftest import asgi_post, auth, make_core
 
 STEP: dict[str, Any] = {
     "session_id": "car-1",
@@ -142,46 +141,15 @@ async def test_a_rate_limited_step_is_answered_alike() -> None:
     assert body["detail"].partition("; retry in")[0] == plain_body["detail"].partition("; retry in")[0]
 
 
-async def _call(app: Any, chunks: list[bytes], headers: list[tuple[bytes, bytes]]) -> list[Message]:
-    """One request through the ASGI app with its body in ``chunks`` (no content-length: chunked)."""
-    pending = [
-        {"type": "http.request", "body": c, "more_body": i < len(chunks) - 1} for i, c in enumerate(chunks)
-    ]
-    sent: list[Message] = []
-
-    async def receive() -> Message:
-        return pending.pop(0) if pending else {"type": "http.disconnect"}
-
-    async def send(message: Message) -> None:
-        sent.append(message)
-
-    scope = {
-        "type": "http",
-        "asgi": {"version": "3.0"},
-        "http_version": "1.1",
-        "method": "POST",
-        "scheme": "http",
-        "path": "/v1/guard/check",
-        "raw_path": b"/v1/guard/check",
-        "root_path": "",
-        "query_string": b"",
-        "headers": headers,
-        "client": ("127.0.0.1", 1),
-        "server": ("guard", 80),
-    }
-    await app(scope, receive, send)
-    return sent
-
-
 @pytest.mark.parametrize("hot", [True, False])
 async def test_a_chunked_body_is_read_whole_and_limited(hot: bool) -> None:
     app = _app(hot=hot)
     headers = [(b"authorization", b"Bearer key-acme"), (b"content-type", b"application/json")]
     body = json.dumps(STEP).encode()
     third = len(body) // 3
-    ok = await _call(app, [body[:third], body[third : 2 * third], body[2 * third :]], headers)
+    ok = await asgi_post(app, [body[:third], body[third : 2 * third], body[2 * third :]], headers)
     assert ok[0]["status"] == 200 and json.loads(ok[1]["body"])["seq"] == 1
-    big = await _call(app, [b"{" + b" " * (LIMIT // 2)] * 3, headers)
+    big = await asgi_post(app, [b"{" + b" " * (LIMIT // 2)] * 3, headers)
     assert big[0]["status"] == 413 and b"4096-byte limit" in big[-1]["body"]
 
 
