@@ -15,7 +15,8 @@ from tests.revision.fake_openai import FakeOpenAI
 
 DEADLINE_MS = 300.0
 # Scheduling and the transport on a loaded 2-core machine (a CI run once took 0.86 s for a 0.3 s deadline).
-# The slack stays far below the model's own request timeout, so a deadline that is not enforced still fails.
+# The slack stays far below the model's own request timeout and the slow answer's 3 s, so a deadline that is
+# not enforced still fails.
 SLACK_S = 1.0
 REQUEST_TIMEOUT_S = 5.0
 UNSAFE = Action(lateral="straight", longitudinal="accelerate").index  # runs the red light
@@ -29,7 +30,7 @@ UNSAFE = Action(lateral="straight", longitudinal="accelerate").index  # runs the
         ("garbage", {"unparseable", "still_violating", "model_error"}),
         ("nojson,empty,null", {"unparseable", "still_violating", "model_error"}),
         (f"act{UNSAFE}", {"still_violating"}),
-        (f"plain{UNSAFE},slow1000_{UNSAFE}", {"still_violating", "deadline", "model_timeout"}),
+        (f"plain{UNSAFE},slow3000_{UNSAFE}", {"still_violating", "deadline", "model_timeout"}),
     ],
 )
 async def test_bad_model_answers_end_safe_within_the_deadline(
