@@ -1,5 +1,5 @@
 """The cost of tracing: decisions/s at saturation and latency at a fixed load, REST and gRPC, with tracing off
-(the default) and on (spans recorded by the OpenTelemetry SDK, export off), side by side in one run.
+(the default) and on (spans recorded by the span recorder, services/core/span_recorder.py, export off), side by side in one run.
 
 The server and driver are the gateway benchmark's (``bench/gateway.py``: the guard as ``guardad serve`` runs
 it, embedded mode, Redis session windows, auth on, the server pinned to one core and the driver to the other).
@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import json
 import os
+import statistics
 import sys
 import tempfile
 from pathlib import Path
@@ -32,6 +34,8 @@ SATURATION_S = 2.0
 OPEN_RATE = 100  # below saturation on a loaded 2-core machine: latency, not queueing
 OPEN_S = 2.0
 TARGET = 0.03  # tracing with export off may cost at most 3% of the decisions/s (issue #16)
+IN_PROCESS_PAIRS = 300  # adjacent off/on blocks, alternating which goes first
+IN_PROCESS_DECISIONS = 20  # per block: short, so both blocks of a pair see the machine at one speed
 
 
 def _server(config: str, url: str, prefix: str, cpus: set[int] | None, log: Path) -> _Server:
@@ -74,7 +78,7 @@ def measure(*, rounds: int = ROUNDS, quick: bool = False) -> dict[str, Any]:
     try:
         for config in CONFIGS:
             servers[config] = _server(config, url, prefix, server_cpus, log)
-        for config, server in servers.items():  # warm-up: first connections, caches, the SDK's first spans
+        for config, server in servers.items():  # warm-up: first connections, caches, the first spans
             for t in TRANSPORTS:
                 _run_driver(server, driver_cpus, transport=t, duration_s=1.0, tag=f"w{tag}{config}{t}")
         for r in range(rounds):
@@ -98,6 +102,13 @@ def measure(*, rounds: int = ROUNDS, quick: bool = False) -> dict[str, Any]:
                         )
                     )
         results["server_rss_mb"] = {config: server.rss_mb() for config, server in servers.items()}
+        for server in servers.values():  # the in-process measure has the cores to itself
+            server.stop()
+        servers.clear()
+        scaled = max(2, round(IN_PROCESS_PAIRS * scale))
+        results["in_process"] = asyncio.run(
+            _in_process_cpu(url, prefix, pairs=scaled, decisions=IN_PROCESS_DECISIONS)
+        )
     finally:
         for server in servers.values():
             server.stop()
@@ -105,7 +116,111 @@ def measure(*, rounds: int = ROUNDS, quick: bool = False) -> dict[str, Any]:
     results["runs"] = runs
     results["load_average_at_end"] = os.getloadavg()[0]
     results["summary"] = _summary(runs)
+    results["summary"]["in_process_cost"] = results["in_process"]["cost"]
+    results["summary"]["in_process_target_met"] = results["in_process"]["cost"] <= TARGET
     return results
+
+
+async def _in_process_cpu(url: str, prefix: str, *, pairs: int, decisions: int) -> dict[str, Any]:
+    """CPU per REST decision with tracing off and on in one process (the gateway's ASGI app called directly:
+    no sockets, no uvicorn, one decision at a time): ``pairs`` pairs of adjacent blocks, one off and one on
+    (off/on, on/off, ...), each block's thread CPU time over its decisions; the cost is the median over the
+    pairs of on / off, so the machine's speed drifting between pairs does not count. Resolves a few per cent
+    where the servers' throughput on a shared machine does not; since HTTP parsing is left out, tracing's
+    share of it is an upper bound of its share of a served decision."""
+    import gc
+    import time
+
+    from bench.gateway import API_KEY, VIOLATION_EVERY, step_body
+    from services.core import tracing
+    from services.core.server import configure_gc
+    from services.core.settings import ServerSettings
+    from services.gateway.app import build_gateway
+    from services.gateway.rest import create_app
+    from services.gateway.settings import GatewaySettings
+    from services.logic.settings import LogicSettings
+    from services.revision.settings import RevisionSettings
+
+    core = await build_gateway(
+        GatewaySettings(api_keys=f"{API_KEY}=bench", perception=False),
+        LogicSettings(store="redis", redis_url=url, redis_prefix=f"{prefix}inproc:"),
+        RevisionSettings(),
+    )
+    server = ServerSettings()
+    app = create_app(server, core)
+    headers = [(b"authorization", f"Bearer {API_KEY}".encode()), (b"content-type", b"application/json")]
+    seq = 0
+
+    async def decide(session: str) -> None:
+        nonlocal seq
+        seq += 1
+        body = step_body(seq, violation=seq % VIOLATION_EVERY == 0) | {
+            "session_id": session,
+            "seq": seq,
+            "timestamp": seq * 0.1,
+        }
+        raw = json.dumps(body).encode()
+        pending = [{"type": "http.request", "body": raw, "more_body": False}]
+        status = 0
+
+        async def receive() -> dict[str, Any]:
+            return pending.pop() if pending else {"type": "http.disconnect"}
+
+        async def send(message: dict[str, Any]) -> None:
+            nonlocal status
+            if message["type"] == "http.response.start":
+                status = message["status"]
+
+        scope = {
+            "type": "http",
+            "asgi": {"version": "3.0"},
+            "http_version": "1.1",
+            "method": "POST",
+            "scheme": "http",
+            "path": "/v1/guard/check",
+            "raw_path": b"/v1/guard/check",
+            "root_path": "",
+            "query_string": b"",
+            "headers": [*headers, (b"content-length", str(len(raw)).encode())],
+            "client": ("127.0.0.1", 1),
+            "server": ("guard", 80),
+        }
+        await app(scope, receive, send)  # type: ignore[arg-type]
+        if status != 200:
+            raise RuntimeError(f"in-process decision answered {status}")
+
+    cpu_us: dict[str, list[float]] = {c: [] for c in CONFIGS}
+    thresholds = gc.get_threshold()
+    try:
+        for i in range(decisions):  # warm-up: the windows exist, the caches are filled
+            await decide(f"s{i % 32}")
+        gc.collect()
+        configure_gc(server)  # as a server does once it is built
+        for b in range(pairs * 2):
+            config = CONFIGS[(b + b // 2) % 2]  # off, on, on, off, off, on, ...
+            if config == "on":
+                tracing.enable()
+            else:
+                tracing.shutdown()
+            gc.collect()
+            started = time.thread_time_ns()
+            for i in range(decisions):
+                await decide(f"s{i % 32}")
+            cpu_us[config].append((time.thread_time_ns() - started) / decisions / 1000.0)
+    finally:
+        tracing.shutdown()
+        gc.unfreeze()
+        gc.set_threshold(*thresholds)
+        await core.close()
+    off, on = (statistics.median(cpu_us[c]) for c in CONFIGS)
+    paired = statistics.median(a / b for a, b in zip(cpu_us["on"], cpu_us["off"], strict=True))
+    return {
+        "pairs": pairs,
+        "decisions_per_block": decisions,
+        "cpu_us": cpu_us,
+        "median_cpu_us": {"off": round(off, 1), "on": round(on, 1)},
+        "cost": round(paired - 1.0, 4),
+    }
 
 
 def _summary(runs: Runs) -> dict[str, Any]:
@@ -126,7 +241,7 @@ def _markdown(r: dict[str, Any]) -> str:
         + (", pinned to one core, the driver on the other" if r["pinned"] else "")
         + f"); 1-minute load average {r['load_average_at_start']:.2f} at the start, "
         f"{r['load_average_at_end']:.2f} at the end (above 2: other work shared the cores). Tracing off (the "
-        "default: no spans) and on (`GUARDAD_TRACING_ENABLED=true`: the OpenTelemetry SDK records 3 spans per "
+        "default: no spans) and on (`GUARDAD_TRACING_ENABLED=true`: GuardAD's span recorder (the OpenTelemetry API, SDK-compatible spans) records 3 spans per "
         "decision (4 on a violation), export off), two servers side by side, measured alternately over "
         f"{r['rounds']} rounds in this one run (ABBA order), medians of the rounds. Saturation: closed loop, "
         f"{r['concurrency']} in flight, {r['saturation_s']} s (gRPC over {r['grpc_channels']} connections); "
@@ -156,6 +271,18 @@ def _markdown(r: dict[str, Any]) -> str:
         f"{'met' if s['tracing_cpu_target_met'] else '**missed**'}.",
         "",
     ]
+    p = r.get("in_process")
+    if p is not None:
+        cpu = p["median_cpu_us"]
+        lines += [
+            f"In process (the gateway's ASGI app called directly, one decision at a time, Redis windows, auth on; "
+            f"{p['pairs']} pairs of adjacent blocks of {p['decisions_per_block']} decisions, one off and one on, "
+            "alternating which goes first; thread CPU per decision; HTTP parsing left out, so this is an upper "
+            f"bound of tracing's share): median off {cpu['off']} µs, on {cpu['on']} µs per decision; the median "
+            f"over the pairs of on / off: tracing costs **{p['cost']:.1%}** — "
+            f"{'met' if s['in_process_target_met'] else '**missed**'} (target ≤ {TARGET:.0%}).",
+            "",
+        ]
     return "\n".join(lines)
 
 

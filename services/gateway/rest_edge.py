@@ -2,8 +2,9 @@
 route (``POST /v1/guard/check``, :mod:`services.gateway.rest_hot`) answered before the framework's stack.
 
 One layer instead of three wrapped around each other: a decision's request costs one coroutine frame and one
-scan of its headers here. The trace context (:class:`~services.core.tracing.TraceContext`) is entered only
-when it has work (tracing on, or a ``traceparent`` to continue); the size limit of the other routes is
+scan of its headers here. The request's span (what :class:`~services.core.tracing.TraceContext` makes for the
+other services) is made in the same frame, and only when there is work (tracing on, or a ``traceparent`` to
+continue); the size limit of the other routes is
 :class:`~services.core.rest.BodySizeLimit`'s, and the hot route enforces the same limit as it reads.
 """
 
@@ -31,7 +32,6 @@ class GatewayEdge:
         """``hot_route``: the framework's route of the hot path (it names the request's span and metrics)."""
         self.metrics, self.limit, self.hot, self.hot_route = metrics, limit, hot, hot_route
         self.limited = BodySizeLimit(app, limit)
-        self.traced = tracing.TraceContext(self._measured)
         # Each (route template, status)'s histogram child, looked up once (route templates and statuses are
         # few; the label lookup takes a lock and builds a key on every call).
         self._latency: dict[tuple[str, int], Any] = {}
@@ -41,21 +41,31 @@ class GatewayEdge:
             await self.limited.app(scope, receive, send)
             return
         if tracing.enabled() or any(name == b"traceparent" for name, _ in scope["headers"]):
-            await self.traced(scope, receive, send)
+            # The request's span around the same call, in this frame (a middleware of its own would add a
+            # coroutine layer that every resumption of the request passes through).
+            traceparent, tracestate = tracing.http_trace_context(scope)
+            with tracing.http_incoming(scope, traceparent, tracestate) as s:
+                status = 500
+                try:
+                    status = await self._measured(scope, receive, send)
+                finally:
+                    if s is not None:
+                        tracing.http_finished(s, scope, status)
         else:
             await self._measured(scope, receive, send)
 
-    async def _measured(self, scope: Scope, receive: Receive, send: Send) -> None:
+    async def _measured(self, scope: Scope, receive: Receive, send: Send) -> int:
+        """Answer the request, counted; its response status (500 when none was started)."""
         started = time.perf_counter()
-        recorded = False
+        status = 0
 
         async def record(message: Message) -> None:
             # Counted before the response leaves: a client that has its answer finds it in /metrics (on any
             # worker), and the latency is to the response's start.
-            nonlocal recorded
-            if message["type"] == "http.response.start" and not recorded:
-                recorded = True
-                self._observe(scope, message["status"], started)
+            nonlocal status
+            if message["type"] == "http.response.start" and not status:
+                status = message["status"]
+                self._observe(scope, status, started)
             await send(message)
 
         try:
@@ -65,8 +75,10 @@ class GatewayEdge:
             else:
                 await self.limited(scope, receive, record)
         finally:
-            if not recorded:  # no response was started: the server failed it
-                self._observe(scope, 500, started)
+            if not status:  # no response was started: the server failed it
+                status = 500
+                self._observe(scope, status, started)
+        return status
 
     def _observe(self, scope: Scope, status: int, started: float) -> None:
         route = scope.get("route")

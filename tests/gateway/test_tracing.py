@@ -17,7 +17,7 @@ import grpc
 import grpc.aio
 import pytest
 from opentelemetry.proto.collector.trace.v1 import trace_service_pb2, trace_service_pb2_grpc
-from opentelemetry.sdk.trace import ReadableSpan, TracerProvider
+from opentelemetry.sdk.trace import ReadableSpan
 from opentelemetry.sdk.trace.export import SimpleSpanProcessor
 from opentelemetry.sdk.trace.export.in_memory_span_exporter import InMemorySpanExporter
 from opentelemetry.trace import SpanKind
@@ -39,14 +39,11 @@ TRACEPARENT = f"00-{TRACE_ID}-{CALLER_SPAN}-01"
 def spans() -> Iterator[InMemorySpanExporter]:
     """Tracing on for the test, every finished span in memory."""
     exporter = InMemorySpanExporter()
-    provider = TracerProvider()
-    provider.add_span_processor(SimpleSpanProcessor(exporter))
-    tracing.use_provider(provider)
+    tracing.enable(SimpleSpanProcessor(exporter))
     try:
         yield exporter
     finally:
-        tracing.use_provider(None)
-        provider.shutdown()
+        tracing.shutdown()
 
 
 @pytest.fixture(params=["tracing off", "tracing on"])
@@ -54,13 +51,11 @@ def maybe_spans(request: pytest.FixtureRequest) -> Iterator[None]:
     if request.param == "tracing off":
         yield
         return
-    provider = TracerProvider()
-    tracing.use_provider(provider)
+    tracing.enable()  # recorded, handed to no processor (export off)
     try:
         yield
     finally:
-        tracing.use_provider(None)
-        provider.shutdown()
+        tracing.shutdown()
 
 
 def tree(finished: tuple[ReadableSpan, ...]) -> list[Any]:
@@ -240,8 +235,7 @@ async def test_with_tracing_on_a_decision_without_traceparent_is_its_own_trace(
 
 async def test_tracing_off_makes_no_spans(fake_openai: FakeOpenAI) -> None:
     exporter = InMemorySpanExporter()
-    provider = TracerProvider()
-    provider.add_span_processor(SimpleSpanProcessor(exporter))  # made but never given to tracing
+    processor = SimpleSpanProcessor(exporter)  # made but never given to tracing
     revision = RevisionSettings(model_url=fake_openai.base_url(f"act{SAFE}", "off"), request_timeout_s=2.0)
     async with gateway(revision=revision) as (client, _core):
         r = await client.post("/v1/guard/check", json=_violating(), headers={"traceparent": TRACEPARENT})
@@ -250,7 +244,7 @@ async def test_tracing_off_makes_no_spans(fake_openai: FakeOpenAI) -> None:
     # Off, the caller's context still goes on to the model endpoint, unchanged.
     (headers,) = fake_openai.headers("off")
     assert headers["traceparent"] == TRACEPARENT
-    provider.shutdown()
+    processor.shutdown()
 
 
 # --- settings and export -------------------------------------------------------------------------------------

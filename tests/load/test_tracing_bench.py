@@ -25,6 +25,7 @@ def test_paired_ratio_cancels_drift_between_rounds() -> None:
         for c in CONFIGS
     }
     summary = _summary(runs)
+    summary["in_process_cost"], summary["in_process_target_met"] = 0.045, False  # as measure() adds them
     assert summary["rest/on"]["paired_ratio_to_off"] == 0.98
     assert summary["tracing_cost"] == 0.02 and summary["tracing_target_met"]
     # CPU per decision (the server was busy for the whole load period) rose by 1/0.98.
@@ -42,6 +43,14 @@ def test_paired_ratio_cancels_drift_between_rounds() -> None:
             "saturation_s": 2.0,
             "open_rate": 100,
             "open_s": 2.0,
+            "in_process": {
+                "pairs": 300,
+                "decisions_per_block": 20,
+                "median_cpu_us": {"off": 1000.0, "on": 1045.0},
+                "cost": 0.045,
+            },
         }
     )
     assert "2.0% — met" in report and "| REST | on |" in report
+    # The in-process measure is judged on its own: 4.5% misses the 3% target whatever the servers showed.
+    assert "tracing costs **4.5%** — **missed** (target ≤ 3%)" in report
