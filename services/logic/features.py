@@ -153,9 +153,21 @@ class CueThresholds:
     ego_stopped: float
     ego_fast: float
     lane_following_tan: float  # tangent of lane_following_max_angle_deg
+    # Per class (vocabulary.CLASSES order): how far from the ego's path an entity's reference point may be and
+    # still meet the ego (a conflict). The lane's half width, or where the two bodies would touch if that is
+    # wider: a car 1.9 m off a 3.5 m lane's centre line is not beside a 2 m wide ego, it hits it.
+    conflict_half_width: tuple[float, ...]
 
     @staticmethod
     def from_settings(s: LogicSettings) -> CueThresholds:
+        nearest = s.rss_position_reference == "nearest_point"  # positions mark edges: no body to add
+        reach = tuple(
+            max(
+                s.lane_half_width_m,
+                s.ego_width_m / 2.0 + (0.0 if nearest else _BODIES.get(c, _POINT).half_width),
+            )
+            for c in vocab.CLASSES
+        )
         return CueThresholds(
             s.lane_half_width_m,
             s.front_offset_m,
@@ -168,6 +180,7 @@ class CueThresholds:
             s.ego_stopped_mps,
             s.ego_fast_mps,
             math.tan(math.radians(s.lane_following_max_angle_deg)),
+            reach,
         )
 
 
@@ -357,12 +370,22 @@ def observe_with_motion(
             if (
                 x > 0.0
                 and crossing
-                and _conflict(x, y, gx, gy, ego.speed or 0.0, path, t.lane_half_width, (s, d, along, vd))
+                and _conflict(
+                    x,
+                    y,
+                    gx,
+                    gy,
+                    ego.speed or 0.0,
+                    path,
+                    t.conflict_half_width[_CLASS_INDEX[entity.cls]],
+                    (s, d, along, vd),
+                )
             ):
                 cues |= _CONFLICT
         elif x > 0.0 and ego.speed is not None and (cues & _IN_PATH):
             # No motion known: treat it as standing still on the path.
-            if _conflict(x, y, 0.0, 0.0, ego.speed, path, t.lane_half_width, (s, d, 0.0, 0.0)):
+            reach = t.conflict_half_width[_CLASS_INDEX[entity.cls]]
+            if _conflict(x, y, 0.0, 0.0, ego.speed, path, reach, (s, d, 0.0, 0.0)):
                 cues |= _CONFLICT
         observed = Observed(
             track, _REGION_INDEX[region], _CLASS_INDEX[entity.cls], cues, x, y, ttc, entity.box

@@ -117,3 +117,26 @@ def test_target_predicate_names() -> None:
         fc, car, vocab.CUE_BIT["approaching"]
     )
     assert vocab.target_predicate("Front_Center_Unicorn_Exists") is None
+
+
+def test_conflict_reach_is_where_the_bodies_touch_or_the_lane_whichever_is_wider() -> None:
+    # Defaults: a 3.5 m lane (half 1.75), a 2 m wide ego, bodies at their centres.
+    reach = dict(zip(vocab.CLASSES, T.conflict_half_width, strict=True))
+    assert reach["car"] == pytest.approx(2.0)  # 1.0 + 1.0: wider than the lane's half
+    assert reach["truck"] == pytest.approx(2.3)
+    assert reach["pedestrian"] == pytest.approx(1.75)  # 1.0 + 0.3 is inside the lane: the lane counts
+    wide = CueThresholds.from_settings(LogicSettings(lane_half_width_m=2.5))
+    assert set(wide.conflict_half_width) == {2.5}
+    edges = CueThresholds.from_settings(LogicSettings(rss_position_reference="nearest_point"))
+    assert set(edges.conflict_half_width) == {1.75}  # positions mark edges: only the ego's half width
+
+
+def test_a_car_crossing_close_enough_to_touch_the_ego_is_a_conflict() -> None:
+    # A car 10 m to the left, 2.1 m ahead, crossing at 10 m/s in front of an ego at 10 m/s (relative velocity
+    # (-10, -10)): its centre is within 2.0 m of the ego's line from 0.8 s, within 1.75 m only from 0.825 s,
+    # and at 0.81 s it is 6 m behind the ego's centre (past it). So it reaches the ego's side only within the
+    # bodies' reach, not the lane's half width: a conflict for a car, and none for a pedestrian on the same
+    # course (its body does not reach the ego before it is past).
+    car = {"class": "car", "position": [2.1, 10.0], "velocity": [-10.0, -10.0]}
+    assert "conflict" in _cues(car)
+    assert "conflict" not in _cues(car | {"class": "pedestrian"})
