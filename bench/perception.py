@@ -41,7 +41,7 @@ from services.perception.samples import SampleUnavailable, sample_image
 
 FRAME_SIZE = (640, 480)
 TARGET_MEDIAN_MS = 30.0
-TARGET_OVERHEAD = 0.15
+TARGET_OVERHEAD = 0.10  # issue #18 (issue #4 asked for 15%)
 
 
 def frames() -> list[tuple[str, bytes]]:
