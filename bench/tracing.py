@@ -140,6 +140,7 @@ async def _in_process_cpu(url: str, prefix: str, *, pairs: int, decisions: int) 
     from services.gateway.settings import GatewaySettings
     from services.logic.settings import LogicSettings
     from services.revision.settings import RevisionSettings
+    from tests.asgi import asgi_post
 
     core = await build_gateway(
         GatewaySettings(api_keys=f"{API_KEY}=bench", perception=False),
@@ -160,32 +161,8 @@ async def _in_process_cpu(url: str, prefix: str, *, pairs: int, decisions: int) 
             "timestamp": seq * 0.1,
         }
         raw = json.dumps(body).encode()
-        pending = [{"type": "http.request", "body": raw, "more_body": False}]
-        status = 0
-
-        async def receive() -> dict[str, Any]:
-            return pending.pop() if pending else {"type": "http.disconnect"}
-
-        async def send(message: dict[str, Any]) -> None:
-            nonlocal status
-            if message["type"] == "http.response.start":
-                status = message["status"]
-
-        scope = {
-            "type": "http",
-            "asgi": {"version": "3.0"},
-            "http_version": "1.1",
-            "method": "POST",
-            "scheme": "http",
-            "path": "/v1/guard/check",
-            "raw_path": b"/v1/guard/check",
-            "root_path": "",
-            "query_string": b"",
-            "headers": [*headers, (b"content-length", str(len(raw)).encode())],
-            "client": ("127.0.0.1", 1),
-            "server": ("guard", 80),
-        }
-        await app(scope, receive, send)  # type: ignore[arg-type]
+        sent = await asgi_post(app, [raw], [*headers, (b"content-length", str(len(raw)).encode())])
+        status = next(m["status"] for m in sent if m["type"] == "http.response.start")
         if status != 200:
             raise RuntimeError(f"in-process decision answered {status}")
 

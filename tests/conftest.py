@@ -1,13 +1,16 @@
 """Session-wide Redis topologies (tests/redis_server.py), started once for every test that asks for them and
-stopped at the end of the session; skipped only when no redis-server can be installed. And the fake model
-endpoint, one per test module."""
+stopped at the end of the session; skipped only when no redis-server can be installed. The fake model
+endpoint, one per test module. And tracing on for a test, its finished spans in memory."""
 
 from __future__ import annotations
 
 from collections.abc import Iterator
 
 import pytest
+from opentelemetry.sdk.trace.export import SimpleSpanProcessor
+from opentelemetry.sdk.trace.export.in_memory_span_exporter import InMemorySpanExporter
 
+from services.core import tracing
 from tests.redis_server import RedisClusterServers, RedisSentinelServers, redis_server_binary
 from tests.revision.fake_openai import FakeOpenAI
 
@@ -45,3 +48,14 @@ def fake_openai() -> Iterator[FakeOpenAI]:
         yield server
     finally:
         server.stop()
+
+
+@pytest.fixture
+def spans() -> Iterator[InMemorySpanExporter]:
+    """Tracing on for the test (services/core/tracing.py), every finished span in memory."""
+    exporter = InMemorySpanExporter()
+    tracing.enable(SimpleSpanProcessor(exporter))
+    try:
+        yield exporter
+    finally:
+        tracing.shutdown()

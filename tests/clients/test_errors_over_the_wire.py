@@ -15,7 +15,6 @@ import grpc
 import grpc.aio
 import httpx
 import pytest
-import uvicorn
 from google.rpc import error_details_pb2
 from starlette.types import ASGIApp, Receive, Scope, Send
 
@@ -30,7 +29,8 @@ from services.gateway.core import GatewayCore
 from services.gateway.grpc_service import SERVICE_NAME, GuardServicer
 from services.gateway.rest import create_app
 from services.proto_gen.guardad.v1 import gateway_pb2, gateway_pb2_grpc
-from tests.gateway.conftest import KEYS, free_port, make_core
+from tests.asgi import serving
+from tests.gateway.conftest import KEYS, make_core
 from tests.grpc_calls import Calls
 
 META = (("authorization", f"Bearer {KEYS['acme']}"),)
@@ -257,19 +257,9 @@ class CountRequests:
 
 @asynccontextmanager
 async def _rest(core: GatewayCore) -> AsyncIterator[tuple[str, CountRequests]]:
-    port = free_port()
     app = CountRequests(create_app(ServerSettings(), core))
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
-    task = asyncio.create_task(server.serve())
-    for _ in range(200):
-        if server.started:
-            break
-        await asyncio.sleep(0.02)
-    try:
-        yield f"http://127.0.0.1:{port}", app
-    finally:
-        server.should_exit = True
-        await task
+    async with serving(app) as url:
+        yield url, app
 
 
 async def test_rest_answers_are_unchanged_and_the_client_reads_them() -> None:

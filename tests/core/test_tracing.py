@@ -4,10 +4,7 @@ end to end in tests/gateway/test_tracing.py)."""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-
 import pytest
-from opentelemetry.sdk.trace.export import SimpleSpanProcessor
 from opentelemetry.sdk.trace.export.in_memory_span_exporter import InMemorySpanExporter
 
 from services.core import tracing
@@ -15,16 +12,6 @@ from services.core import tracing
 TRACE_ID = "4bf92f3577b34da6a3ce929d0e0e4736"
 TRACEPARENT = f"00-{TRACE_ID}-00f067aa0ba902b7-01"
 TRACESTATE = "vendor=x1,other=y2"
-
-
-@pytest.fixture
-def exporter() -> Iterator[InMemorySpanExporter]:
-    exporter = InMemorySpanExporter()
-    tracing.enable(SimpleSpanProcessor(exporter))
-    try:
-        yield exporter
-    finally:
-        tracing.shutdown()
 
 
 def test_tracing_off_passes_the_callers_context_on_unchanged() -> None:
@@ -39,7 +26,7 @@ def test_tracing_off_passes_the_callers_context_on_unchanged() -> None:
     assert tracing.trace_id() is None  # restored after the request
 
 
-def test_tracing_on_continues_the_trace_with_its_own_span_ids(exporter: InMemorySpanExporter) -> None:
+def test_tracing_on_continues_the_trace_with_its_own_span_ids(spans: InMemorySpanExporter) -> None:
     with tracing.incoming("req", TRACEPARENT, TRACESTATE) as server:
         assert server is not None
         with tracing.span("logic") as logic:
@@ -47,40 +34,40 @@ def test_tracing_on_continues_the_trace_with_its_own_span_ids(exporter: InMemory
             with tracing.span("store.append"):
                 carried = tracing.inject()
         assert tracing.current() is server
-    spans = {s.name: s for s in exporter.get_finished_spans()}
-    req, stage, store = spans["req"], spans["logic"], spans["store.append"]
+    by_name = {s.name: s for s in spans.get_finished_spans()}
+    req, stage, store = by_name["req"], by_name["logic"], by_name["store.append"]
     assert (
         req.parent is not None and req.parent.is_remote and f"{req.parent.span_id:016x}" == "00f067aa0ba902b7"
     )
     assert stage.parent == req.context and store.parent == stage.context
-    assert {f"{s.context.trace_id:032x}" for s in spans.values()} == {TRACE_ID}
+    assert {f"{s.context.trace_id:032x}" for s in by_name.values()} == {TRACE_ID}
     assert carried == {
         "traceparent": f"00-{TRACE_ID}-{store.context.span_id:016x}-01",
         "tracestate": TRACESTATE,
     }
 
 
-def test_an_unsampled_callers_trace_is_followed_and_not_recorded(exporter: InMemorySpanExporter) -> None:
+def test_an_unsampled_callers_trace_is_followed_and_not_recorded(spans: InMemorySpanExporter) -> None:
     unsampled = f"00-{TRACE_ID}-00f067aa0ba902b7-00"
     with tracing.incoming("req", unsampled) as s:
         assert s is not None and not s.is_recording()
         assert tracing.trace_id() == TRACE_ID
         assert tracing.inject()["traceparent"].endswith("-00")
-    assert exporter.get_finished_spans() == ()
+    assert spans.get_finished_spans() == ()
 
 
 @pytest.mark.parametrize("bad", ["00-zz-01", f"00-{'0' * 32}-00f067aa0ba902b7-01", "garbage"])
-def test_a_malformed_traceparent_starts_a_new_trace(bad: str, exporter: InMemorySpanExporter) -> None:
+def test_a_malformed_traceparent_starts_a_new_trace(bad: str, spans: InMemorySpanExporter) -> None:
     with tracing.incoming("req", bad):
         new = tracing.trace_id()
     assert new is not None and new != TRACE_ID
-    (req,) = exporter.get_finished_spans()
+    (req,) = spans.get_finished_spans()
     assert req.parent is None
 
 
-def test_an_exception_marks_the_span_failed(exporter: InMemorySpanExporter) -> None:
+def test_an_exception_marks_the_span_failed(spans: InMemorySpanExporter) -> None:
     with pytest.raises(RuntimeError), tracing.span("stage"):
         raise RuntimeError("store down")
-    (stage,) = exporter.get_finished_spans()
+    (stage,) = spans.get_finished_spans()
     assert not stage.status.is_ok and stage.status.description == "RuntimeError: store down"
     assert [e.name for e in stage.events] == ["exception"]

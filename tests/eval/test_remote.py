@@ -6,11 +6,9 @@ and the episode crashed there, not in process."""
 
 from __future__ import annotations
 
-import asyncio
 from collections.abc import AsyncIterator
 
 import pytest
-import uvicorn
 
 from services.core.settings import ServerSettings
 from services.eval.runner import Job, run_job
@@ -19,7 +17,7 @@ from services.gateway.rest import create_app
 from services.gateway.settings import GatewaySettings
 from services.logic.settings import LogicSettings
 from services.revision.settings import RevisionSettings
-from tests.gateway.conftest import free_port
+from tests.asgi import serving
 
 
 @pytest.fixture
@@ -30,20 +28,10 @@ async def default_server() -> AsyncIterator[str]:
         LogicSettings(store="memory"),
         RevisionSettings(),
     )
-    port = free_port()
-    server = uvicorn.Server(
-        uvicorn.Config(create_app(ServerSettings(), core), host="127.0.0.1", port=port, log_level="warning")
-    )
-    task = asyncio.create_task(server.serve())
-    for _ in range(200):
-        if server.started:
-            break
-        await asyncio.sleep(0.02)
     try:
-        yield f"http://127.0.0.1:{port}"
+        async with serving(create_app(ServerSettings(), core)) as url:
+            yield url
     finally:
-        server.should_exit = True
-        await task
         await core.close()
 
 

@@ -3,14 +3,10 @@ OpenAI-compatible model endpoint, and the logic and revision services as real gR
 
 from __future__ import annotations
 
-import asyncio
-import socket
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator
 from typing import Any
 
 import pytest
-import uvicorn
-from starlette.types import Message
 
 from services.core.domain import Action
 from services.core.settings import ServerSettings
@@ -27,7 +23,10 @@ from services.logic.store import MemoryWindowStore
 from services.revision.core import RevisionCore
 from services.revision.grpc_service import create_grpc_server as revision_grpc_server
 from services.revision.settings import RevisionSettings
+from tests.asgi import asgi_post, free_port, serving
 from tests.revision.fake_openai import FakeOpenAI
+
+__all__ = ["asgi_post", "free_port", "serving"]  # re-exported: the gateway tests import them from here
 
 KEYS = {"acme": "key-acme", "rival": "key-rival"}
 LOGIC = SafetyLogic.from_settings(LogicSettings(max_entities=8))
@@ -45,28 +44,11 @@ def auth(tenant: str) -> dict[str, str]:
     return {"authorization": f"Bearer {KEYS[tenant]}"}
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 @pytest.fixture
 async def live_server() -> AsyncIterator[str]:
     """A real uvicorn serving the gateway on a free port; yields its base URL."""
-    port = free_port()
-    app = create_app(ServerSettings(), make_core())
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
-    task = asyncio.create_task(server.serve())
-    for _ in range(200):
-        if server.started:
-            break
-        await asyncio.sleep(0.02)
-    try:
-        yield f"http://127.0.0.1:{port}"
-    finally:
-        server.should_exit = True
-        await task
+    async with serving(create_app(ServerSettings(), make_core())) as url:
+        yield url
 
 
 @pytest.fixture
@@ -88,42 +70,3 @@ async def remote_parts(fake_openai: FakeOpenAI) -> AsyncIterator[tuple[str, str]
         await logic_server.stop(0)
         await logic.close()
         await revision.close()
-
-
-async def asgi_post(
-    app: Any,
-    chunks: list[bytes],
-    headers: list[tuple[bytes, bytes]],
-    on_send: Callable[[Message], None] | None = None,
-) -> list[Message]:
-    """One POST /v1/guard/check through the ASGI app with its body in ``chunks`` (chunked unless ``headers``
-    give a content-length); the messages it sent, each passed to ``on_send`` first, as it is sent."""
-    pending = [
-        {"type": "http.request", "body": c, "more_body": i < len(chunks) - 1} for i, c in enumerate(chunks)
-    ]
-    sent: list[Message] = []
-
-    async def receive() -> Message:
-        return pending.pop(0) if pending else {"type": "http.disconnect"}
-
-    async def send(message: Message) -> None:
-        if on_send is not None:
-            on_send(message)
-        sent.append(message)
-
-    scope = {
-        "type": "http",
-        "asgi": {"version": "3.0"},
-        "http_version": "1.1",
-        "method": "POST",
-        "scheme": "http",
-        "path": "/v1/guard/check",
-        "raw_path": b"/v1/guard/check",
-        "root_path": "",
-        "query_string": b"",
-        "headers": headers,
-        "client": ("127.0.0.1", 1),
-        "server": ("guard", 80),
-    }
-    await app(scope, receive, send)
-    return sent

@@ -35,17 +35,6 @@ CALLER_SPAN = "00f067aa0ba902b7"
 TRACEPARENT = f"00-{TRACE_ID}-{CALLER_SPAN}-01"
 
 
-@pytest.fixture
-def spans() -> Iterator[InMemorySpanExporter]:
-    """Tracing on for the test, every finished span in memory."""
-    exporter = InMemorySpanExporter()
-    tracing.enable(SimpleSpanProcessor(exporter))
-    try:
-        yield exporter
-    finally:
-        tracing.shutdown()
-
-
 @pytest.fixture(params=["tracing off", "tracing on"])
 def maybe_spans(request: pytest.FixtureRequest) -> Iterator[None]:
     if request.param == "tracing off":
