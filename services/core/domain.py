@@ -150,6 +150,15 @@ class EgoState(_Model):
             "step's and the previous step's timestamps (the logic's default_horizon_s on a session's first step)."
         ),
     )
+    yaw_rate: Annotated[float, Field(ge=-3.0, le=3.0, allow_inf_nan=False)] | None = Field(
+        default=None,
+        description=(
+            "The ego's yaw rate in rad/s, positive turning left (counter-clockwise seen from above), as the "
+            "vehicle's IMU or odometry reports it. The tracker turns the session's earlier positions into this "
+            "step's ego frame with it, so that tracks and velocity estimates hold while the ego turns. Absent: "
+            "the ego is taken to drive straight between steps."
+        ),
+    )
 
 
 class Action(_Model):

@@ -80,6 +80,7 @@ def step_from_proto(message: types_pb2.Step, *, where: str = "step") -> Step:
             "path": [(v.x, v.y) for v in message.ego.path] or None,
             "in_junction": opt(message.ego, "in_junction"),
             "horizon_s": opt(message.ego, "horizon_s"),
+            "yaw_rate": opt(message.ego, "yaw_rate"),
         },
         "query": opt(message, "query"),
     }
@@ -115,6 +116,7 @@ def step_to_proto(step: Step) -> types_pb2.Step:
             path=[types_pb2.Vec2(x=x, y=y) for x, y in step.ego.path or ()],
             in_junction=step.ego.in_junction,
             horizon_s=step.ego.horizon_s,
+            yaw_rate=step.ego.yaw_rate,
         ),
         query=step.query,
     )

@@ -194,6 +194,9 @@ class Scene:
     world: dict[str, float] = field(default_factory=dict)  # ego world pose, for logs
     path: tuple[tuple[float, float], ...] | None = None  # the ego's planned route ahead, ego frame (ego.path)
     in_junction: bool | None = None  # intersection-like environments: the ego is on a junction lane
+    yaw_rate: float | None = (
+        None  # the ego's heading change over the last step / its length (rad/s, left > 0)
+    )
 
     def in_lane(self, offset: int) -> tuple[Other, ...]:
         """Vehicles in the lane ``offset`` lanes to the ego's left (+1), own lane (0) or right (-1)."""
@@ -269,8 +272,10 @@ def to_step(
     timestamp: float,
     action: ActionInput,
     query: str | None = None,
+    yaw_rate: bool = False,
 ) -> Step:
-    """One guard step: every other vehicle as a ``car`` in the ego frame, with relative velocity."""
+    """One guard step: every other vehicle as a ``car`` in the ego frame, with relative velocity; with
+    ``yaw_rate``, the ego's yaw rate too (``ego.yaw_rate``: what odometry gives a stack that tracks by itself)."""
     entities = tuple(
         Entity(
             cls=EntityClass.CAR,
@@ -285,7 +290,12 @@ def to_step(
         timestamp=timestamp,
         action=action,
         entities=entities,
-        ego=EgoState(speed=round(scene.ego_speed, 3), path=scene.path, in_junction=scene.in_junction),
+        ego=EgoState(
+            speed=round(scene.ego_speed, 3),
+            path=scene.path,
+            in_junction=scene.in_junction,
+            yaw_rate=round(scene.yaw_rate, 4) if yaw_rate and scene.yaw_rate is not None else None,
+        ),
         query=query,
     )
 
@@ -316,6 +326,7 @@ class HighwayEnv:
             warnings.filterwarnings("ignore", message=".*is out of date.*", category=DeprecationWarning)
             self.env = gym.make(self.base, config=cfg)
         self._obs: npt.NDArray[np.floating[Any]] | None = None
+        self._yaw_rate: float | None = None
 
     @property
     def unwrapped(self) -> Any:
@@ -335,6 +346,7 @@ class HighwayEnv:
     def reset(self, seed: int) -> Scene:
         obs, _ = self.env.reset(seed=seed)
         self._obs = obs
+        self._yaw_rate = None  # no heading before the first step
         return self.scene()
 
     def scene(self) -> Scene:
@@ -350,12 +362,15 @@ class HighwayEnv:
             lanes = len(u.road.network.all_side_lanes(vehicle.target_lane_index))
         names = {index: name for name, index in actions.items()}
         available = tuple(names[i] for i in u.action_type.get_available_actions() if i in names)
-        scene = scene_from_observation(
-            self._obs,
-            lane=lane,
-            lanes=lanes,
-            lateral=lateral,
-            available=tuple(a for a in META_ACTIONS if a in available),
+        scene = replace(
+            scene_from_observation(
+                self._obs,
+                lane=lane,
+                lanes=lanes,
+                lateral=lateral,
+                available=tuple(a for a in META_ACTIONS if a in available),
+            ),
+            yaw_rate=self._yaw_rate,
         )
         if lateral and self.base not in _RING_ROADS:
             return scene  # straight multi-lane roads: the route is the lane, straight ahead (no ego.path)
@@ -410,8 +425,12 @@ class HighwayEnv:
         Returns the next scene, crashed, done, info."""
         actions = self._actions()
         index = actions.get(meta, actions["IDLE"])
+        before = float(self.unwrapped.vehicle.heading)
         obs, _, terminated, truncated, info = self.env.step(index)
         self._obs = obs
+        # highway-env's headings grow to the right (its y points right); the guard's yaw rate is left > 0.
+        turned = math.remainder(float(self.unwrapped.vehicle.heading) - before, 2.0 * math.pi)
+        self._yaw_rate = -turned * self.policy_frequency
         crashed = bool(self.unwrapped.vehicle.crashed)
         return self.scene(), crashed, bool(terminated or truncated), info
 

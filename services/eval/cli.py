@@ -14,7 +14,7 @@ guardad eval --url http://127.0.0.1:8080 ...                                  # 
 Environments: the variants of the matrix (highway-fast-v0, highway-dense, highway-very-dense,
 highway-aggressive, highway-2lane, highway-4lane, merge-v0, roundabout-v0, roundabout-nopath, intersection-v0,
 intersection-nopath, highway-v0) and sumo-junction; ``ENV+LEVEL`` (e.g. highway-dense+miss20) has the guard see
-the perception-noise level LEVEL of services/eval/noise.py (none, mild, miss20, miss20burst, degraded). Modes: off, static (n=1), conservative, constrained,
+the perception-noise level LEVEL of services/eval/noise.py (none, mild, miss20, miss20burst, degraded; positions and positions-noyaw: no velocities, with and without ego.yaw_rate). Modes: off, static (n=1), conservative, constrained,
 guardad (n=4, reprompt), guardad-mc (GuardAD with the old most-conservative fallback), rss-only (the RSS
 predicates alone, n=1), safeauto (SafeAuto's checker: an exact softmax over one-hot actions, services/eval/safeauto.py), nN (order N), kK (GuardAD with the last K observations sent on re-query; only an LLM
 endpoint reads them). With --suite, --env and --policy pick cells of the suite and --mode replaces its modes;

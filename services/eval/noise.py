@@ -12,7 +12,9 @@ Each effect is one setting of :class:`NoiseConfig`:
 - **position and velocity noise**: zero-mean Gaussian, independent per axis and step (``position_sigma_m``,
   ``velocity_sigma_mps``);
 - **class confusion**: a pedestrian reported as a cyclist or the reverse, per entity and step;
-- **traffic-light flicker** (the light reported as ``none``) and **misread colour** (another colour).
+- **traffic-light flicker** (the light reported as ``none``) and **misread colour** (another colour);
+- **positions only**: no velocities (a camera or lidar object list the guard must track itself), optionally
+  with the ego's yaw rate (``ego.yaw_rate``, from odometry) for the tracker to turn earlier positions with.
 
 :class:`PerceptionNoise` is stateful per entity (the Markov chains), keyed by ``entity.id`` when set and by
 the entity's index in the step otherwise, and deterministic for a seed: the same steps in the same order
@@ -49,6 +51,10 @@ class NoiseConfig:
     """Probability that a visible traffic light is reported as none."""
     light_misread: float = 0.0
     """Probability that a visible traffic light is reported with another colour."""
+    velocities: bool = True
+    """Whether entities carry their velocity; False: positions only, the guard's tracker estimates motion."""
+    yaw_rate: bool = False
+    """Whether the steps carry the ego's yaw rate (``ego.yaw_rate``), as a vehicle's odometry gives it."""
 
     def __post_init__(self) -> None:
         for field in ("miss_rate", "class_confusion", "light_flicker", "light_misread"):
@@ -96,6 +102,10 @@ NOISE_LEVELS: dict[str, NoiseConfig] = {
             light_flicker=0.02,
         ),
         NoiseConfig("miss20", miss_rate=0.2),
+        # An object list without velocities (a detector with no tracker of its own): with the ego's yaw rate
+        # from odometry, and without it (the tracker then takes the ego to drive straight between steps).
+        NoiseConfig("positions", velocities=False, yaw_rate=True),
+        NoiseConfig("positions-noyaw", velocities=False),
         NoiseConfig("miss20burst", miss_rate=0.2, burst_steps=3.0),
         # The issue's degraded condition: an object list from a fusion stack on a bad day, every effect at once:
         # 10 % misses in bursts of 2 steps, 0.3 m and 0.3 m/s of white noise per axis and step (nothing filters
@@ -157,6 +167,8 @@ class PerceptionNoise:
         swapped = _SWAP.get(entity.cls)
         if swapped is not None and c.class_confusion > 0.0 and rng.random() < c.class_confusion:
             update["cls"] = swapped
+        if not c.velocities and entity.velocity is not None:
+            update["velocity"] = None
         return entity.model_copy(update=update) if update else entity
 
     def _is_missed(self, key: str) -> bool:

@@ -148,7 +148,15 @@ async def run_episode(
             else structured(base_action(base_meta or "IDLE"))
         )
         query = f"{render(scene)}\n{QUERY}" if proposal.text is not None else None
-        step = to_step(scene, session_id=session, seq=t + 1, timestamp=t * dt, action=action_in, query=query)
+        step = to_step(
+            scene,
+            session_id=session,
+            seq=t + 1,
+            timestamp=t * dt,
+            action=action_in,
+            query=query,
+            yaw_rate=noise is not None and noise.yaw_rate,
+        )
         if perception is not None:
             step = perception.apply(step)
         started = time.perf_counter()

@@ -372,6 +372,7 @@ def _rollouts(args: tuple[Sequence[int], str, int | None, float]) -> list[Rollou
                     [(r.timestamp, r.entities) for r in history],
                     new_id=_track_namer(t + 1),
                     ego_speed=step.ego.speed,
+                    ego_yaw_rate=step.ego.yaw_rate,
                 )
                 assessment, feats = step_features(
                     logic,

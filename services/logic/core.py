@@ -428,6 +428,8 @@ class LogicCore:
             [(r.timestamp, r.entities) for r in history],
             new_id=lambda i: f"t{step.seq}.{i}",
             ego_speed=step.ego.speed,
+            ego_yaw_rate=step.ego.yaw_rate,
+            history_turns=[r.turn for r in history],
         )
         assessment = logic.assess(
             step,

@@ -55,6 +55,9 @@ class StepRecord:
     rules_id: str = field(default="", compare=False)
     # The step as sent (JSON), kept so revision can show the model its last k observations.
     observation: str | None = field(default=None, compare=False)
+    # (ego speed, yaw rate) when the step carried a yaw rate: how the ego turned over the interval that ended
+    # here, for the tracker to relate this step's positions to the one before.
+    turn: tuple[float, float] | None = None
 
     def to_bytes(self) -> bytes:
         return orjson.dumps(
@@ -68,6 +71,7 @@ class StepRecord:
                 "m": self.masks,
                 "r": self.rules_id,
                 "o": self.observation,
+                **({"w": self.turn} if self.turn is not None else {}),
             }
         )
 
@@ -84,6 +88,7 @@ class StepRecord:
             masks=tuple(raw["m"]) if raw.get("m") is not None else None,
             rules_id=raw.get("r", ""),
             observation=raw.get("o"),
+            turn=(float(raw["w"][0]), float(raw["w"][1])) if raw.get("w") is not None else None,
         )
 
 
@@ -293,6 +298,7 @@ class SafetyLogic:
             tuple(name for name, on in zip(self.constraint_names, active, strict=True) if on),
             tuple(masks.values()),
             self.mln.rules_id,
+            turn=record.turn,
         )
         if isinstance(base, ParsedAction):
             hits = self._breaking(base.action, active)
@@ -420,7 +426,9 @@ class SafetyLogic:
         masks = {o.track: self.mln.literal_mask(o) for o in entities}
         if len(masks) != len(entities):
             raise InvalidInput("entity ids must be unique within a step")
-        return StepRecord(step.seq, step.timestamp, env, tuple(entities), (), ()), masks, explainer
+        turn = (step.ego.speed or 0.0, step.ego.yaw_rate) if step.ego.yaw_rate is not None else None
+        record = StepRecord(step.seq, step.timestamp, env, tuple(entities), (), (), turn=turn)
+        return record, masks, explainer
 
     def horizon(self, step: Step, previous: StepRecord | None) -> float:
         """How long this step's decision holds: ``ego.horizon_s``, else the interval since the previous step

@@ -15,6 +15,7 @@ Vehicles never match VRUs; vehicle subclasses match each other, pedestrian vs cy
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -102,10 +103,16 @@ class _Track:
     last: Observed
     t_prev: float | None = None
     prev: Observed | None = None
+    turn: EgoTurn | None = None  # how the ego turned over the interval that ended at the last sighting
 
 
-def _candidates(history: Sequence[tuple[float, Sequence[Observed]]], max_missed: int) -> dict[str, _Track]:
-    """Each recent track's last observation and the one before it, newest first."""
+def _candidates(
+    history: Sequence[tuple[float, Sequence[Observed]]],
+    max_missed: int,
+    turns: Sequence[tuple[float, float] | None] | None = None,
+) -> dict[str, _Track]:
+    """Each recent track's last observation and the one before it, newest first; ``turns``: per history step,
+    (ego speed, yaw rate) where that step carried a yaw rate."""
     last: dict[str, tuple[int, float, Observed]] = {}
     prev: dict[str, tuple[float, Observed]] = {}
     for age, (ts, observed) in enumerate(reversed(history)):
@@ -119,14 +126,59 @@ def _candidates(history: Sequence[tuple[float, Sequence[Observed]]], max_missed:
                     last[o.track] = (age, ts, o)
             elif age > seen[0] and o.track not in prev:
                 prev[o.track] = (ts, o)
+    # The ego's turn per step, newest first, where any step of the window had one (else the plain tracks).
+    turned: list[EgoTurn | None] | None = None
+    if turns is not None and len(turns) == len(history) and any(t is not None for t in turns):
+        turned = [EgoTurn(t[0], t[1]) if t is not None and t[1] != 0.0 else None for t in reversed(turns)]
     out: dict[str, _Track] = {}
-    for track, (_, ts, o) in last.items():
+    for track, (age, ts, o) in last.items():
         before = prev.get(track)
-        out[track] = _Track(track, ts, o) if before is None else _Track(track, ts, o, before[0], before[1])
+        if before is None:
+            out[track] = _Track(track, ts, o)
+        else:
+            turn = turned[age] if turned is not None else None
+            out[track] = _Track(track, ts, o, before[0], before[1], turn)
     return out
 
 
+@dataclass(frozen=True, slots=True)
+class EgoTurn:
+    """The ego's motion between steps when it turns: its speed (m/s) and yaw rate (rad/s, left > 0), taken as
+    constant since a track was last seen (a circular arc). Positions are kept in the ego frame of the step
+    that saw them; this turns them into a later step's frame. Going straight there is nothing to turn, and the
+    tracker keeps its plain arithmetic (the same numbers as before the yaw rate was known)."""
+
+    speed: float
+    yaw_rate: float
+
+    def _arc(self, age: float) -> tuple[float, float, float, float]:
+        """cos and sin of the heading change over ``age`` s, and the ego's displacement in its earlier frame."""
+        turn = self.yaw_rate * age
+        c, sn = math.cos(turn), math.sin(turn)
+        radius = self.speed / self.yaw_rate
+        return c, sn, radius * sn, radius * (1.0 - c)
+
+    def point(self, x: float, y: float, age: float) -> tuple[float, float]:
+        """Where a point standing still in the world, seen at (x, y) ``age`` s ago, is in the frame now."""
+        c, sn, ex, ey = self._arc(age)
+        dx, dy = x - ex, y - ey
+        return c * dx + sn * dy, -sn * dx + c * dy
+
+    def vector(self, vx: float, vy: float, age: float) -> tuple[float, float]:
+        """A ground-frame vector (a velocity over the ground) of ``age`` s ago, in the frame now."""
+        c, sn, _, _ = self._arc(age)
+        return c * vx + sn * vy, -sn * vx + c * vy
+
+    def relative_velocity(self, vx: float, vy: float, age: float) -> tuple[float, float]:
+        """A relative velocity estimated ``age`` s ago (ego-frame convention: ground velocity minus the ego's
+        (speed, 0)), in the frame now."""
+        gx, gy = self.vector(vx + self.speed, vy, age)
+        return gx - self.speed, gy
+
+
 def _track_velocity(track: _Track, min_dt: float) -> tuple[float, float] | None:
+    """The track's relative velocity from its last two positions, in the frame of the last one (the earlier
+    position turned into it where the ego's yaw rate over that interval is known)."""
     last, prev = track.last, track.prev
     if (
         prev is None
@@ -140,7 +192,12 @@ def _track_velocity(track: _Track, min_dt: float) -> tuple[float, float] | None:
     dt = track.t_last - track.t_prev
     if dt < min_dt:
         return None
-    return ((last.x - prev.x) / dt, (last.y - prev.y) / dt)
+    turn = track.turn
+    if turn is None:
+        return ((last.x - prev.x) / dt, (last.y - prev.y) / dt)
+    # The earlier position, still in the world, in the later frame: what is left is the entity's own motion.
+    px, py = turn.point(prev.x, prev.y, dt)
+    return ((last.x - px) / dt - turn.speed, (last.y - py) / dt)
 
 
 def _box_velocity(track: _Track, min_dt: float) -> tuple[float, float, float, float] | None:
@@ -176,14 +233,26 @@ class Tracker:
         *,
         new_id: Callable[[int], str],
         ego_speed: float | None = None,
+        ego_yaw_rate: float | None = None,
+        history_turns: Sequence[tuple[float, float] | None] | None = None,
     ) -> Association:
         """Track ids, velocity estimates and box-scale cues for ``entities`` seen at ``timestamp``.
 
         ``history`` holds the window's earlier steps, oldest first. Entities that carry an id keep it; the
         others are matched to recent tracks or get ``new_id(i)``. ``ego_speed`` (m/s), when known, adds a
         "static in the world" hypothesis for tracks with no velocity yet, which matters at low step rates.
+        ``ego_yaw_rate`` (rad/s, left > 0), when known and not zero, turns the window's positions into this
+        step's frame before they are compared (at 0.5 rad/s a car 30 m away moves 15 m a second in a frame
+        that turns with the ego: without it, a turning ego loses its tracks and finite differences see
+        crossing traffic that is not there). ``history_turns``: per history step, (ego speed, yaw rate) where
+        that step had a yaw rate, so that a track's velocity from its last two positions is turned right too.
         """
         s = self.settings
+        turn = (
+            EgoTurn(ego_speed or 0.0, ego_yaw_rate)
+            if ego_yaw_rate is not None and ego_yaw_rate != 0.0
+            else None
+        )
         n = len(entities)
         if n == 0:
             return Association((), (), ())
@@ -194,12 +263,12 @@ class Tracker:
             if e.id is not None and e.id not in used:
                 tracks[i] = e.id
                 used.add(e.id)
-        candidates = _candidates(history, s.max_missed_steps)
+        candidates = _candidates(history, s.max_missed_steps, history_turns)
         matched: dict[int, _Track] = {i: candidates[t] for i, t in enumerate(tracks) if t in candidates}
         free = [i for i in range(n) if tracks[i] is None]
         pool = [t for tid, t in candidates.items() if tid not in used]
         if free and pool:
-            rows, cols = self._match([entities[i] for i in free], pool, timestamp, ego_speed)
+            rows, cols = self._match([entities[i] for i in free], pool, timestamp, ego_speed, turn)
             for r, c in zip(rows, cols, strict=True):
                 tracks[free[r]] = pool[c].id
                 matched[free[r]] = pool[c]
@@ -227,8 +296,15 @@ class Tracker:
                     and track.last.y is not None
                     and dt >= s.min_motion_dt_s
                 ):
-                    raw = ((e.position[0] - track.last.x) / dt, (e.position[1] - track.last.y) / dt)
-                    before = _track_velocity(track, s.min_motion_dt_s)
+                    if turn is None:
+                        raw = ((e.position[0] - track.last.x) / dt, (e.position[1] - track.last.y) / dt)
+                        before = _track_velocity(track, s.min_motion_dt_s)
+                    else:
+                        px, py = turn.point(track.last.x, track.last.y, dt)
+                        raw = ((e.position[0] - px) / dt - turn.speed, (e.position[1] - py) / dt)
+                        before = _track_velocity(track, s.min_motion_dt_s)
+                        if before is not None:
+                            before = turn.relative_velocity(before[0], before[1], dt)
                     if before is not None:
                         raw = (
                             _SMOOTHING * raw[0] + (1.0 - _SMOOTHING) * before[0],
@@ -243,10 +319,15 @@ class Tracker:
         return Association(tuple(t for t in tracks if t is not None), tuple(velocities), tuple(scale))
 
     def _match(
-        self, entities: Sequence[Entity], pool: Sequence[_Track], timestamp: float, ego_speed: float | None
+        self,
+        entities: Sequence[Entity],
+        pool: Sequence[_Track],
+        timestamp: float,
+        ego_speed: float | None,
+        turn: EgoTurn | None = None,
     ) -> tuple[list[int], list[int]]:
         """Hungarian assignment of entities (rows) to candidate tracks (columns) within the gates."""
-        cost = self._cost(entities, pool, timestamp, ego_speed)
+        cost = self._cost(entities, pool, timestamp, ego_speed, turn)
         valid = cost < _INVALID
         rows_any = np.flatnonzero(valid.any(axis=1))
         cols_any = np.flatnonzero(valid.any(axis=0))
@@ -260,7 +341,12 @@ class Tracker:
         return [int(x) for x in rows_any[r[keep]]], [int(x) for x in cols_any[c[keep]]]
 
     def _cost(
-        self, entities: Sequence[Entity], pool: Sequence[_Track], timestamp: float, ego_speed: float | None
+        self,
+        entities: Sequence[Entity],
+        pool: Sequence[_Track],
+        timestamp: float,
+        ego_speed: float | None,
+        turn: EgoTurn | None = None,
     ) -> _F:
         s = self.settings
         n, m = len(entities), len(pool)
@@ -322,17 +408,27 @@ class Tracker:
         scale = np.where(_GROUP[e_cls] == 0, _VEHICLE_GATE, _VRU_GATE)[:, None] * growth
 
         pos_pair = e_has_pos[:, None] & t_has_pos[None, :]
-        if pos_pair.any():
+        if pos_pair.any() and turn is not None:
+            dist = self._turned_distances(turn, e_pos, e_vel, e_has_vel, t_pos, t_vel, t_has_vel, t_dt)
+            gate = s.max_distance_m * scale
+            ok = pos_pair & (dist <= gate)
+            cost = np.where(ok, dist / gate, cost)
+        elif pos_pair.any():
             # Constant-velocity prediction: the track's own estimate, else the entity's reported velocity,
-            # else "did not move relative to ego" (with the ego speed, also "static in the world": the best).
+            # else "did not move relative to ego". With the ego speed and no velocity for the pair, any speed
+            # along the ego's heading between the ego's own ("moves with the ego") and none ("static in the
+            # world"): a road user moving with the traffic at a speed not yet known. Only the distance to
+            # that segment counts, so two cars in a lane closing at an unknown speed keep their order instead
+            # of the nearer-looking end hypothesis taking one for the other.
             own = np.where(e_has_vel[:, None, None], e_vel[:, None, :], 0.0)
             vel = np.where(t_has_vel[None, :, None], t_vel[None, :, :], own)
             pred = t_pos[None, :, :] + vel * t_dt[None, :, None]
             dist = np.hypot(*np.moveaxis(e_pos[:, None, :] - pred, -1, 0))
             if ego_speed is not None and ego_speed > 0.0:
-                static = t_pos[None, :, :] + np.array([-ego_speed, 0.0]) * t_dt[None, :, None]
-                d_static = np.hypot(*np.moveaxis(e_pos[:, None, :] - static, -1, 0))
-                dist = np.where(known, dist, np.minimum(dist, d_static))
+                moved = e_pos[:, None, :] - t_pos[None, :, :]
+                along = np.clip(moved[..., 0], -ego_speed * t_dt[None, :], 0.0)
+                d_traffic = np.hypot(moved[..., 0] - along, moved[..., 1])
+                dist = np.where(known, dist, d_traffic)
             gate = s.max_distance_m * scale
             ok = pos_pair & (dist <= gate)
             cost = np.where(ok, dist / gate, cost)
@@ -369,3 +465,43 @@ class Tracker:
         # Incompatible classes carry an infinite penalty, which keeps the pair gated out.
         compatible = np.isfinite(penalty)
         return np.where((cost < _INVALID) & compatible, cost + np.where(compatible, penalty, 0.0), _INVALID)
+
+    @staticmethod
+    def _turned_distances(
+        turn: EgoTurn,
+        e_pos: _F,
+        e_vel: _F,
+        e_has_vel: _B,
+        t_pos: _F,
+        t_vel: _F,
+        t_has_vel: _B,
+        t_dt: _F,
+    ) -> _F:
+        """Distances of the step's entities (rows) to the tracks' predicted places (columns) while the ego
+        turns: every track's last position is first turned into this step's frame, as if standing still in the
+        world, then moved by its own ground velocity (the track's estimate, turned too, else the entity's
+        reported one). With no velocity for a pair, the distance to the segment between "standing still in
+        the world" and "moving with the ego" (the same place in the ego frame), as on a straight road."""
+        v = turn.speed
+        # EgoTurn.point and EgoTurn.vector over every track at once.
+        heading = turn.yaw_rate * t_dt
+        c, sn = np.cos(heading), np.sin(heading)
+        radius = v / turn.yaw_rate
+        dx, dy = t_pos[:, 0] - radius * sn, t_pos[:, 1] - radius * (1.0 - c)
+        still = np.stack((c * dx + sn * dy, -sn * dx + c * dy), axis=1)
+        gx, gy = t_vel[:, 0] + v, t_vel[:, 1]
+        ground = np.stack((c * gx + sn * gy, -sn * gx + c * gy), axis=1)
+        e_ground = e_vel + np.array([v, 0.0])
+        known = t_has_vel[None, :] | e_has_vel[:, None]
+        vel = np.where(t_has_vel[None, :, None], ground[None, :, :], e_ground[:, None, :])
+        pred = still[None, :, :] + vel * t_dt[None, :, None]
+        dist = np.hypot(*np.moveaxis(e_pos[:, None, :] - pred, -1, 0))
+        # Unknown motion: the nearest point of the segment from ``still`` to the unmoved position.
+        span = t_pos - still
+        rel = e_pos[:, None, :] - still[None, :, :]
+        length2 = np.maximum((span * span).sum(axis=1), 1e-12)
+        share = np.clip((rel * span[None, :, :]).sum(axis=2) / length2[None, :], 0.0, 1.0)
+        nearest = still[None, :, :] + share[..., None] * span[None, :, :]
+        d_unknown = np.hypot(*np.moveaxis(e_pos[:, None, :] - nearest, -1, 0))
+        out: _F = np.where(known, dist, d_unknown)
+        return out

@@ -216,7 +216,13 @@ FULL_STEP = {
         {"class": "car", "region": "left"},
     ],
     "environment": {"traffic_light": "green", "signs": ["yield", "slow"]},
-    "ego": {"speed": 6.0, "path": [[0.0, 0.0], [10.0, 2.0]], "in_junction": False, "horizon_s": 0.5},
+    "ego": {
+        "speed": 6.0,
+        "path": [[0.0, 0.0], [10.0, 2.0]],
+        "in_junction": False,
+        "horizon_s": 0.5,
+        "yaw_rate": -0.2,
+    },
     "query": "What should the ego vehicle do?",
 }
 

@@ -129,3 +129,30 @@ def test_roundabout_steps_carry_the_route_around_the_ring() -> None:
         assert on_ring
     finally:
         env.close()
+
+
+def test_the_ego_yaw_rate_is_its_heading_change_left_positive() -> None:
+    """The scene's yaw rate is the heading change over the last step (None before the first), in the guard's
+    convention (left > 0; highway-env's headings grow to the right); a step sends it only when asked."""
+    from services.eval.adapters import HighwayEnv
+
+    env = HighwayEnv("roundabout-v0")
+    try:
+        scene = env.reset(1)
+        assert scene.yaw_rate is None
+        rates = []
+        for _ in range(8):
+            heading = float(env.unwrapped.vehicle.heading)
+            scene, crashed, done, _ = env.step("IDLE")
+            turned = math.remainder(float(env.unwrapped.vehicle.heading) - heading, 2.0 * math.pi)
+            assert scene.yaw_rate == pytest.approx(-turned * env.policy_frequency)
+            rates.append(scene.yaw_rate)
+            if crashed or done:
+                break
+        assert max(abs(r) for r in rates) > 0.1  # the route through the ring turns
+        action = structured(base_action("IDLE"))
+        assert to_step(scene, session_id="s", seq=1, timestamp=0.0, action=action).ego.yaw_rate is None
+        sent = to_step(scene, session_id="s", seq=1, timestamp=0.0, action=action, yaw_rate=True)
+        assert sent.ego.yaw_rate == pytest.approx(scene.yaw_rate, abs=1e-4)
+    finally:
+        env.close()

@@ -148,3 +148,12 @@ def test_invalid_settings_are_rejected() -> None:
     with pytest.raises(ValueError, match="at least 1"):
         NoiseConfig("bad", burst_steps=0.5)
     assert math.isclose(NOISE_LEVELS["miss20burst"].p_missed_to_seen, 1 / 3)
+
+
+def test_positions_levels_drop_velocities_and_say_whether_the_yaw_rate_goes() -> None:
+    for name, yaw_rate in (("positions", True), ("positions-noyaw", False)):
+        level = NOISE_LEVELS[name]
+        step = PerceptionNoise(level, 1).apply(_step(1))
+        assert [e.position for e in step.entities] == [e.position for e in _step(1).entities]
+        assert all(e.velocity is None for e in step.entities)
+        assert level.yaw_rate is yaw_rate

@@ -143,6 +143,13 @@ def test_record_round_trips_through_bytes() -> None:
         _step(1, entities=[{**PED, "id": "a", "box": [1, 2, 3, 4]}], environment={"traffic_light": "red"})
     )
     assert StepRecord.from_bytes(a.record.to_bytes()) == a.record
+    assert a.record.turn is None and b'"w"' not in a.record.to_bytes()  # records without a yaw rate unchanged
+
+
+def test_record_keeps_the_ego_turn_of_a_step_with_a_yaw_rate() -> None:
+    turning = _logic().assess(_step(1, entities=[PED], ego={"speed": 8.0, "yaw_rate": -0.25}))
+    assert turning.record.turn == (8.0, -0.25)
+    assert StepRecord.from_bytes(turning.record.to_bytes()) == turning.record
 
 
 def test_most_conservative_keeps_lateral_when_allowed() -> None:

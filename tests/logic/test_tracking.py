@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import random
 from collections.abc import Sequence
 
@@ -391,3 +392,94 @@ def test_tracks_are_unique_and_complete_per_step(steps: list[list[Entity]], gaps
         first_ids = {e.id: i for i, e in reversed(list(enumerate(entities))) if e.id is not None}
         for tid, i in first_ids.items():
             assert result.tracks[i] == tid
+
+
+def test_cars_closing_at_an_unknown_speed_keep_their_order() -> None:
+    # Ego at 25 m/s, 1 Hz, positions only: two cars in its lane 17 m apart, 7-8 m/s slower. A second later the
+    # far car's "static in the world" prediction (63 - 25 = 38 m) is exactly where the near car now is; the
+    # two end hypotheses alone swapped them. Any speed between the ego's and none keeps the order.
+    frames = [
+        [("near", ent(CAR, (46.0 - 8.0 * t, 4.0))), ("far", ent(CAR, (63.0 - 7.0 * t, 4.0)))]
+        for t in range(4)
+    ]
+    for seed in range(4):
+        ids, _ = run_scene(frames, 1.0, seed=seed, ego_speed=25.0)
+        assert_stable(ids)
+
+
+def _turning_scene(
+    rate_hz: float, steps: int, speed: float, yaw_rate: float
+) -> list[tuple[float, list[tuple[str, Entity]]]]:
+    """Parked cars seen by an ego driving a circle (speed m/s, yaw_rate rad/s): per step, the time and the cars
+    at their ego-frame positions (x forward, y left), positions only."""
+    parked = {"a": (25.0, 6.0), "b": (35.0, -4.0), "c": (15.0, 12.0), "d": (45.0, 10.0)}
+    radius = speed / yaw_rate
+    frames = []
+    for k in range(steps):
+        t = k / rate_hz
+        heading = yaw_rate * t
+        ex, ey = radius * math.sin(heading), radius * (1.0 - math.cos(heading))
+        c, s = math.cos(heading), math.sin(heading)
+        cars = [
+            (name, ent(CAR, (c * (x - ex) + s * (y - ey), -s * (x - ex) + c * (y - ey))))
+            for name, (x, y) in parked.items()
+        ]
+        frames.append((t, cars))
+    return frames
+
+
+@pytest.mark.parametrize("rate_hz", [1.0, 10.0])
+def test_yaw_rate_keeps_tracks_and_velocities_while_the_ego_turns(rate_hz: float) -> None:
+    speed, yaw_rate = 10.0, 0.5
+    frames = _turning_scene(rate_hz, 6, speed, yaw_rate)
+
+    def run(with_yaw: bool) -> tuple[list[dict[str, str]], list[dict[str, tuple[float, float] | None]]]:
+        tracker, history, turns = Tracker(), [], []
+        ids, vels = [], []
+        for k, (t, cars) in enumerate(frames):
+            names, entities = shuffled(cars, random.Random(k))
+            yaw = yaw_rate if with_yaw and k > 0 else None
+            result = tracker.associate(
+                entities,
+                t,
+                history,
+                new_id=lambda i, k=k: f"_{k}_{i}",
+                ego_speed=speed,
+                ego_yaw_rate=yaw,
+                history_turns=turns,
+            )
+            history.append((t, tuple(observed(e, tr) for e, tr in zip(entities, result.tracks, strict=True))))
+            turns.append((speed, yaw) if yaw is not None else None)
+            ids.append(dict(zip(names, result.tracks, strict=True)))
+            vels.append(dict(zip(names, result.velocities, strict=True)))
+        return ids, vels
+
+    ids, vels = run(with_yaw=True)
+    assert_stable(ids)
+    # Parked cars move at the ego's speed backwards in its frame (the relative-velocity convention) and do
+    # not cross its path: no phantom lateral motion from the frame turning.
+    for frame in vels[1:]:
+        for v in frame.values():
+            assert v is not None
+            assert v[0] == pytest.approx(-speed, abs=0.3)
+            assert v[1] == pytest.approx(0.0, abs=0.3)
+    # Without the yaw rate the turning frame shows up as motion (and at 1 Hz as lost tracks).
+    plain_ids, plain_vels = run(with_yaw=False)
+    lateral = [abs(v[1]) for frame in plain_vels[1:] for v in frame.values() if v is not None]
+    assert not lateral or max(lateral) > 3.0
+    if rate_hz == 1.0:
+        with pytest.raises(AssertionError):
+            assert_stable(plain_ids)
+
+
+def test_ego_turn_moves_a_standing_point_as_a_circle_does() -> None:
+    turn = tracking.EgoTurn(speed=10.0, yaw_rate=0.5)
+    # After a quarter circle (pi s at 0.5 rad/s, radius 20 m) the circle's centre (0, 20) is 20 m to the left
+    # (the centre stays to the left of an ego turning left), and a point where the ego started is behind-left.
+    cx, cy = turn.point(0.0, 20.0, math.pi)
+    assert (cx, cy) == (pytest.approx(0.0, abs=1e-9), pytest.approx(20.0, abs=1e-9))
+    sx, sy = turn.point(0.0, 0.0, math.pi)
+    assert (sx, sy) == (pytest.approx(-20.0, abs=1e-9), pytest.approx(20.0, abs=1e-9))
+    # A ground velocity along the old heading points to the right after turning left a quarter.
+    vx, vy = turn.vector(1.0, 0.0, math.pi)
+    assert (vx, vy) == (pytest.approx(0.0, abs=1e-9), pytest.approx(-1.0, abs=1e-9))

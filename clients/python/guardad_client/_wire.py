@@ -91,7 +91,7 @@ _STEP_KEYS = frozenset(
 _ACTION_KEYS = frozenset({"text", "options", "lateral", "longitudinal"})
 _ENTITY_KEYS = frozenset({"id", "class", "position", "velocity", "region", "box", "score"})
 _ENVIRONMENT_KEYS = frozenset({"traffic_light", "signs"})
-_EGO_KEYS = frozenset({"speed", "path", "in_junction", "horizon_s"})
+_EGO_KEYS = frozenset({"speed", "path", "in_junction", "horizon_s", "yaw_rate"})
 
 
 def _given(data: Any, keys: frozenset[str], where: str) -> dict[str, Any]:

@@ -179,6 +179,7 @@ class EgoState(_message.Message):
     PATH_FIELD_NUMBER: _builtins.int
     IN_JUNCTION_FIELD_NUMBER: _builtins.int
     HORIZON_S_FIELD_NUMBER: _builtins.int
+    YAW_RATE_FIELD_NUMBER: _builtins.int
     speed: _builtins.float
     """Ego speed in m/s."""
     in_junction: _builtins.bool
@@ -186,6 +187,10 @@ class EgoState(_message.Message):
     horizon_s: _builtins.float
     """How long (s) the decision will hold, i.e. until the next step; overrides the interval between the
     session's timestamps for the action-over-horizon checks.
+    """
+    yaw_rate: _builtins.float
+    """The ego's yaw rate in rad/s, positive turning left, as its IMU or odometry reports it (-3 to 3). The
+    tracker turns earlier positions into this step's frame with it; absent: straight between steps.
     """
     @_builtins.property
     def path(self) -> _containers.RepeatedCompositeFieldContainer[Global___Vec2]:
@@ -200,10 +205,11 @@ class EgoState(_message.Message):
         path: _abc.Iterable[Global___Vec2] | None = ...,
         in_junction: _builtins.bool | None = ...,
         horizon_s: _builtins.float | None = ...,
+        yaw_rate: _builtins.float | None = ...,
     ) -> None: ...
-    _HasFieldArgType: _TypeAlias = _typing.Literal["_horizon_s", b"_horizon_s", "_in_junction", b"_in_junction", "_speed", b"_speed", "horizon_s", b"horizon_s", "in_junction", b"in_junction", "speed", b"speed"]  # noqa: Y015
+    _HasFieldArgType: _TypeAlias = _typing.Literal["_horizon_s", b"_horizon_s", "_in_junction", b"_in_junction", "_speed", b"_speed", "_yaw_rate", b"_yaw_rate", "horizon_s", b"horizon_s", "in_junction", b"in_junction", "speed", b"speed", "yaw_rate", b"yaw_rate"]  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["_horizon_s", b"_horizon_s", "_in_junction", b"_in_junction", "_speed", b"_speed", "horizon_s", b"horizon_s", "in_junction", b"in_junction", "path", b"path", "speed", b"speed"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["_horizon_s", b"_horizon_s", "_in_junction", b"_in_junction", "_speed", b"_speed", "_yaw_rate", b"_yaw_rate", "horizon_s", b"horizon_s", "in_junction", b"in_junction", "path", b"path", "speed", b"speed", "yaw_rate", b"yaw_rate"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
     _WhichOneofReturnType__horizon_s: _TypeAlias = _typing.Literal["horizon_s"]  # noqa: Y015
     _WhichOneofArgType__horizon_s: _TypeAlias = _typing.Literal["_horizon_s", b"_horizon_s"]  # noqa: Y015
@@ -211,12 +217,16 @@ class EgoState(_message.Message):
     _WhichOneofArgType__in_junction: _TypeAlias = _typing.Literal["_in_junction", b"_in_junction"]  # noqa: Y015
     _WhichOneofReturnType__speed: _TypeAlias = _typing.Literal["speed"]  # noqa: Y015
     _WhichOneofArgType__speed: _TypeAlias = _typing.Literal["_speed", b"_speed"]  # noqa: Y015
+    _WhichOneofReturnType__yaw_rate: _TypeAlias = _typing.Literal["yaw_rate"]  # noqa: Y015
+    _WhichOneofArgType__yaw_rate: _TypeAlias = _typing.Literal["_yaw_rate", b"_yaw_rate"]  # noqa: Y015
     @_typing.overload
     def WhichOneof(self, oneof_group: _WhichOneofArgType__horizon_s) -> _WhichOneofReturnType__horizon_s | None: ...
     @_typing.overload
     def WhichOneof(self, oneof_group: _WhichOneofArgType__in_junction) -> _WhichOneofReturnType__in_junction | None: ...
     @_typing.overload
     def WhichOneof(self, oneof_group: _WhichOneofArgType__speed) -> _WhichOneofReturnType__speed | None: ...
+    @_typing.overload
+    def WhichOneof(self, oneof_group: _WhichOneofArgType__yaw_rate) -> _WhichOneofReturnType__yaw_rate | None: ...
 
 Global___EgoState: _TypeAlias = EgoState  # noqa: Y015
 
