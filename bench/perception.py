@@ -11,8 +11,8 @@ so that both see the same machine state:
   of everything around the network;
 - ``async``: ``await PerceptionCore.detect(jpeg_bytes)`` (the pipeline plus the thread-pool hop).
 
-The process is pinned to one core (where the OS allows) and onnxruntime gets one intra-op thread. Targets
-(issue 4): median pipeline <= 30 ms, and pipeline median <= 1.15 x bare-model median. Writes
+The process is pinned to one core (where the OS allows) and onnxruntime gets one intra-op thread. Targets:
+median pipeline <= 30 ms (issue 4), and pipeline median <= 1.10 x bare-model median (issue 18). Writes
 ``perception.json`` and ``perception.md`` to ``out_dir``. Run: ``python -m bench.perception [out_dir]``.
 """
 
@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 import onnxruntime as ort  # type: ignore[import-untyped]
 import PIL
+import simplejpeg
 from PIL import Image
 
 from bench import common
@@ -88,6 +89,7 @@ def machine() -> dict[str, Any]:
         "onnxruntime": ort.__version__,
         "numpy": np.__version__,
         "pillow": PIL.__version__,
+        "simplejpeg": simplejpeg.__version__,
     }
 
 
@@ -211,7 +213,7 @@ Pipeline stages (median): {stages}.
   (the part of the gain that is in calling the network, not around it, is the difference).
 
 Machine: {m["cpu"]}, {m["cores"]} cores; Python {m["python"]}, onnxruntime {m["onnxruntime"]},
-numpy {m["numpy"]}, Pillow {m["pillow"]}; {m["platform"]}.
+numpy {m["numpy"]}, Pillow {m["pillow"]}, simplejpeg {m["simplejpeg"]}; {m["platform"]}.
 """
 
 

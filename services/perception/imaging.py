@@ -2,9 +2,18 @@
 and resizing.
 
 The header is parsed here rather than by Pillow so that the limits do not depend on Pillow's process-wide
-decompression-bomb settings, and so that every rejection carries a precise reason. Pillow decodes (strictly:
-truncated or corrupt data is an error, with the reason); OpenCV resizes (several times faster than Pillow's
-antialiased filters, and plain bilinear sampling is what the detectors were trained with).
+decompression-bomb settings, and so that every rejection carries a precise reason. Pillow then opens the frame
+(its header checks stay) and decodes it strictly: truncated or corrupt data is an error, with the reason.
+
+JPEG pixels come from libjpeg-turbo through simplejpeg instead wherever it decodes the frame without a single
+warning (its strict mode). Pillow's wheels decode with libjpeg-turbo too, with the same settings (accurate
+integer IDCT, smooth chroma upsampling): the pixels are the same bit for bit (``tests/perception/
+test_imaging.py``), in about 70% of the time, mostly because simplejpeg decodes straight into the numpy
+array where Pillow's decode is followed by a copy out of its image memory. A frame simplejpeg objects to is
+decoded by Pillow as before, so what is refused, and the reason given, does not change.
+
+OpenCV resizes (several times faster than Pillow's antialiased filters, and plain bilinear sampling is what the
+detectors were trained with).
 """
 
 from __future__ import annotations
@@ -15,6 +24,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+import simplejpeg
 from PIL import Image
 
 from services.core.errors import InvalidInput, TooLarge
@@ -38,6 +48,9 @@ _OTHER_FORMATS = {
     b"RIFF": "RIFF/WebP",
     b"\x00\x00\x00": "HEIF/AVIF or another ISO-BMFF format",
 }
+# Pillow modes of the JPEGs whose RGB pixels libjpeg-turbo's own conversion gives exactly as Pillow's (YCbCr or
+# RGB, and greyscale); CMYK and YCCK frames keep Pillow's conversion (simplejpeg has its own).
+_TURBO_MODES = frozenset({"RGB", "L"})
 
 
 @dataclass(frozen=True, slots=True)
@@ -140,16 +153,49 @@ def decode_image(
         with Image.open(io.BytesIO(data), formats=[header.format]) as image:
             if image.size != (header.width, header.height):
                 raise InvalidInput(f"corrupt {header.format}: inconsistent size headers")
-            if min_size is not None and header.format == "JPEG":
-                image.draft("RGB", min_size)
-            rgb = image.convert("RGB") if image.mode != "RGB" else image
-            rgb.load()
-            array = np.asarray(rgb)
+            array = None
+            if header.format == "JPEG" and image.mode in _TURBO_MODES:
+                array = _turbo_decode(data, image.size, _draft_scale(image.size, min_size))
+            if array is None:
+                if min_size is not None and header.format == "JPEG":
+                    image.draft("RGB", min_size)
+                rgb = image.convert("RGB") if image.mode != "RGB" else image
+                rgb.load()
+                array = np.asarray(rgb)
     except InvalidInput:
         raise
     except (OSError, ValueError, SyntaxError, Image.DecompressionBombError) as exc:
         raise InvalidInput(f"corrupt {header.format}: {exc}") from exc
     return DecodedImage(pixels=array, width=header.width, height=header.height, format=header.format)
+
+
+def _draft_scale(size: tuple[int, int], min_size: tuple[int, int] | None) -> int:
+    """The DCT scale divisor Pillow's draft mode picks for ``min_size``: the largest of 8, 4, 2 and 1 that
+    keeps the frame at least ``min_size`` (the same rule, so that both decoders give the same pixels)."""
+    if min_size is None:
+        return 1
+    fits = min(size[0] // min_size[0], size[1] // min_size[1])
+    return next((divisor for divisor in (8, 4, 2) if fits >= divisor), 1)
+
+
+def _turbo_decode(data: bytes, size: tuple[int, int], divisor: int) -> RGBImage | None:
+    """The JPEG's RGB pixels at 1/``divisor`` scale from libjpeg-turbo, or None where it reports an error or a
+    warning (a truncated or damaged stream, a colour space it will not convert): Pillow then decides, as before.
+    """
+    width, height = -(-size[0] // divisor), -(-size[1] // divisor)  # rounded up, as libjpeg scales
+    try:
+        # The scaled size asked for exactly: simplejpeg takes the smallest DCT scale that reaches it, the
+        # 1/divisor one. Its M/8 scales in between (6/8 would still fit 640x480 to 416x320) decode slower than
+        # full scale (measured): libjpeg-turbo's SIMD code covers the 8x8, 4x4 and 2x2 transforms only.
+        array = simplejpeg.decode_jpeg(
+            data, colorspace="RGB", min_width=width, min_height=height, strict=True
+        )
+    except ValueError:
+        return None
+    if array.shape != (height, width, 3):  # another frame header than the one Pillow read: Pillow decides
+        return None
+    pixels: RGBImage = array
+    return pixels
 
 
 def resize_rgb(image: RGBImage, size: tuple[int, int]) -> RGBImage:

@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import io
 import struct
 import zlib
 
 import numpy as np
 import pytest
+from PIL import Image
 
 from services.core.errors import InvalidInput, TooLarge
+from services.perception import imaging
 from services.perception.imaging import DecodedImage, decode_image, read_header, resize_rgb
 from tests.perception.conftest import encode
 
@@ -20,6 +23,20 @@ def decode(data: bytes, min_size: tuple[int, int] | None = None) -> DecodedImage
 def gradient(w: int = 64, h: int = 48) -> np.ndarray:
     y, x = np.mgrid[0:h, 0:w]
     return np.stack([x * 255 // w, y * 255 // h, np.full_like(x, 128)], axis=-1).astype(np.uint8)
+
+
+def photo_like(w: int, h: int) -> np.ndarray:
+    """Smooth gradients with noise on top: non-trivial DCT coefficients in every block, like a camera frame."""
+    noise = np.random.default_rng(w * h).integers(-40, 41, (h, w, 3))
+    return np.clip(gradient(w, h).astype(int) + noise, 0, 255).astype(np.uint8)
+
+
+def pillow_decode(data: bytes, min_size: tuple[int, int] | None = None) -> np.ndarray:
+    """How decode_image decoded a JPEG before simplejpeg: Pillow's own strict decode (draft mode for min_size)."""
+    with Image.open(io.BytesIO(data), formats=["JPEG"]) as image:
+        if min_size is not None:
+            image.draft("RGB", min_size)
+        return np.asarray(image.convert("RGB"))
 
 
 def png_header_only(width: int, height: int) -> bytes:
@@ -122,6 +139,66 @@ def test_a_truncated_jpeg_is_refused_in_draft_mode_too() -> None:
     noise = np.random.default_rng(0).integers(0, 256, (960, 1280, 3), dtype=np.uint8)
     data = encode(noise, "JPEG")
     assert decode(data, min_size=(416, 320)).pixels.shape == (480, 640, 3)
-    for cut in (len(data) // 2, len(data) - 64):
+    for cut in (len(data) // 2, len(data) - 64, len(data) - 2, len(data) - 1):
+        # libjpeg-turbo's strict mode refuses the cut stream (down to a missing end-of-image marker), and
+        # Pillow, which then decodes it, refuses it with the reason it always gave.
+        assert imaging._turbo_decode(data[:cut], (1280, 960), 2) is None
         with pytest.raises(InvalidInput, match="corrupt JPEG: image file is truncated"):
             decode(data[:cut], min_size=(416, 320))
+
+
+@pytest.mark.parametrize(
+    ("size", "params"),
+    [
+        ((640, 480), {"quality": 90}),  # the benchmark's frames (4:2:0)
+        ((640, 480), {"progressive": True}),
+        ((640, 480), {"subsampling": 0}),  # 4:4:4
+        ((640, 480), {"subsampling": 1, "optimize": True}),  # 4:2:2, optimised Huffman tables
+        ((640, 480), {"restart_marker_blocks": 4}),
+        ((53, 37), {"quality": 75}),  # partial blocks at the edges
+        ((1280, 960), {"quality": 90}),  # decoded at 1/2 scale
+        ((2000, 1500), {"progressive": True}),  # decoded at 1/4 scale
+    ],
+)
+def test_jpegs_decode_to_the_pixels_pillow_gave_bit_for_bit(
+    size: tuple[int, int], params: dict[str, object]
+) -> None:
+    data = encode(photo_like(*size), "JPEG", **params)
+    for min_size in (None, (416, 320)):
+        divisor = imaging._draft_scale(size, min_size)
+        fast = imaging._turbo_decode(data, size, divisor)
+        assert fast is not None  # a clean frame takes the libjpeg-turbo path...
+        expected = pillow_decode(data, min_size)
+        assert fast.shape == expected.shape and np.array_equal(fast, expected)  # ...with Pillow's pixels
+        image = decode(data, min_size=min_size)
+        assert np.array_equal(image.pixels, expected) and (image.width, image.height) == size
+
+
+def test_grey_jpegs_decode_to_pillows_pixels() -> None:
+    data = encode(photo_like(640, 480)[..., 0], "JPEG")
+    assert imaging._turbo_decode(data, (640, 480), 1) is not None
+    assert np.array_equal(decode(data).pixels, pillow_decode(data))
+
+
+def test_cmyk_jpegs_keep_pillows_conversion() -> None:
+    out = io.BytesIO()
+    Image.fromarray(photo_like(64, 48)).convert("CMYK").save(out, "JPEG")
+    data = out.getvalue()
+    image = decode(data)
+    assert image.pixels.shape == (48, 64, 3)
+    assert np.array_equal(image.pixels, pillow_decode(data))
+
+
+def test_a_damaged_stream_libjpeg_only_warns_about_is_still_accepted_as_before() -> None:
+    # Pillow ignores libjpeg's warnings ("Corrupt JPEG data: bad Huffman code" and the like) and decodes what
+    # it can; simplejpeg's strict mode refuses such a frame, and Pillow decodes it: accepted, as before.
+    data = encode(gradient(), "JPEG")
+    scan = data.index(b"\xff\xda")
+    for pos in range(len(data) - 3, scan + 20, -1):
+        damaged = bytearray(data)
+        damaged[pos] ^= 0xFF
+        if imaging._turbo_decode(bytes(damaged), (64, 48), 1) is None:
+            break
+    else:
+        pytest.fail("no single flipped byte made libjpeg-turbo warn")
+    assert np.array_equal(decode(bytes(damaged)).pixels, pillow_decode(bytes(damaged)))

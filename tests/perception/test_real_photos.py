@@ -11,7 +11,7 @@ import pytest
 from PIL import Image
 
 from services.core.domain import EntityClass, Region
-from services.perception import PerceptionCore, PerceptionSettings
+from services.perception import PerceptionCore, PerceptionSettings, imaging
 from services.perception.centernet import CenterNetDetector
 from tests.perception.conftest import encode
 
@@ -58,6 +58,30 @@ async def test_png_and_a_resized_dashcam_frame_give_the_same_classes(
         assert (result.image_width, result.image_height) == (640, 480)
         assert EntityClass.CYCLIST in {e.cls for e in result.entities}
     assert set(as_png.timings_ms) == {"decode", "detect", "scene", "total"}
+
+
+@pytest.mark.parametrize("name", ["bus.jpg", "dog.jpg"])
+async def test_frames_decoded_by_libjpeg_turbo_give_the_entities_pillows_decode_gave(
+    core: PerceptionCore, sample: Callable[[str], Path], monkeypatch: pytest.MonkeyPatch, name: str
+) -> None:
+    photo = Image.open(sample(name)).convert("RGB")
+    frames = {
+        "the photo as packaged": sample(name).read_bytes(),
+        "640x480 q90, as benchmarked": encode(np.asarray(photo.resize((640, 480))), "JPEG", quality=90),
+        "doubled, decoded at 1/2 scale": encode(
+            np.asarray(photo.resize((2 * photo.width, 2 * photo.height)))
+        ),
+    }
+    fast = {what: core.process(data) for what, data in frames.items()}
+    with monkeypatch.context() as patch:
+        patch.setattr(imaging, "_turbo_decode", lambda *args: None)  # every frame through Pillow, as before
+        before = {what: core.process(data) for what, data in frames.items()}
+    for what, result in fast.items():
+        # The decoded pixels are the same bit for bit, so the entities are the same exactly (class, box, score,
+        # position, region), not merely close.
+        assert result.entities, what
+        assert result.entities == before[what].entities, what
+        assert result.environment == before[what].environment, what
 
 
 def test_other_input_sizes_work(centernet_path: Path, sample: Callable[[str], Path]) -> None:
