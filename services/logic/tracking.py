@@ -408,27 +408,13 @@ class Tracker:
         scale = np.where(_GROUP[e_cls] == 0, _VEHICLE_GATE, _VRU_GATE)[:, None] * growth
 
         pos_pair = e_has_pos[:, None] & t_has_pos[None, :]
-        if pos_pair.any() and turn is not None:
-            dist = self._turned_distances(turn, e_pos, e_vel, e_has_vel, t_pos, t_vel, t_has_vel, t_dt)
-            gate = s.max_distance_m * scale
-            ok = pos_pair & (dist <= gate)
-            cost = np.where(ok, dist / gate, cost)
-        elif pos_pair.any():
-            # Constant-velocity prediction: the track's own estimate, else the entity's reported velocity,
-            # else "did not move relative to ego". With the ego speed and no velocity for the pair, any speed
-            # along the ego's heading between the ego's own ("moves with the ego") and none ("static in the
-            # world"): a road user moving with the traffic at a speed not yet known. Only the distance to
-            # that segment counts, so two cars in a lane closing at an unknown speed keep their order instead
-            # of the nearer-looking end hypothesis taking one for the other.
-            own = np.where(e_has_vel[:, None, None], e_vel[:, None, :], 0.0)
-            vel = np.where(t_has_vel[None, :, None], t_vel[None, :, :], own)
-            pred = t_pos[None, :, :] + vel * t_dt[None, :, None]
-            dist = np.hypot(*np.moveaxis(e_pos[:, None, :] - pred, -1, 0))
-            if ego_speed is not None and ego_speed > 0.0:
-                moved = e_pos[:, None, :] - t_pos[None, :, :]
-                along = np.clip(moved[..., 0], -ego_speed * t_dt[None, :], 0.0)
-                d_traffic = np.hypot(moved[..., 0] - along, moved[..., 1])
-                dist = np.where(known, dist, d_traffic)
+        if pos_pair.any():
+            if turn is not None:
+                dist = self._turned_distances(turn, e_pos, e_vel, e_has_vel, t_pos, t_vel, t_has_vel, t_dt)
+            else:
+                dist = self._straight_distances(
+                    ego_speed, e_pos, e_vel, e_has_vel, t_pos, t_vel, t_has_vel, t_dt
+                )
             gate = s.max_distance_m * scale
             ok = pos_pair & (dist <= gate)
             cost = np.where(ok, dist / gate, cost)
@@ -465,6 +451,36 @@ class Tracker:
         # Incompatible classes carry an infinite penalty, which keeps the pair gated out.
         compatible = np.isfinite(penalty)
         return np.where((cost < _INVALID) & compatible, cost + np.where(compatible, penalty, 0.0), _INVALID)
+
+    @staticmethod
+    def _straight_distances(
+        ego_speed: float | None,
+        e_pos: _F,
+        e_vel: _F,
+        e_has_vel: _B,
+        t_pos: _F,
+        t_vel: _F,
+        t_has_vel: _B,
+        t_dt: _F,
+    ) -> _F:
+        """Distances of the step's entities (rows) to the tracks' predicted places (columns), the ego driving
+        straight between steps. Constant-velocity prediction: the track's own estimate, else the entity's
+        reported velocity, else "did not move relative to ego". With the ego speed and no velocity for the pair,
+        any speed along the ego's heading between the ego's own ("moves with the ego") and none ("static in the
+        world"): a road user moving with the traffic at a speed not yet known. Only the distance to that segment
+        counts, so two cars in a lane closing at an unknown speed keep their order instead of the nearer-looking
+        end hypothesis taking one for the other."""
+        own = np.where(e_has_vel[:, None, None], e_vel[:, None, :], 0.0)
+        vel = np.where(t_has_vel[None, :, None], t_vel[None, :, :], own)
+        pred = t_pos[None, :, :] + vel * t_dt[None, :, None]
+        dist: _F = np.hypot(*np.moveaxis(e_pos[:, None, :] - pred, -1, 0))
+        if ego_speed is not None and ego_speed > 0.0:
+            known = t_has_vel[None, :] | e_has_vel[:, None]
+            moved = e_pos[:, None, :] - t_pos[None, :, :]
+            along = np.clip(moved[..., 0], -ego_speed * t_dt[None, :], 0.0)
+            d_traffic = np.hypot(moved[..., 0] - along, moved[..., 1])
+            dist = np.where(known, dist, d_traffic)
+        return dist
 
     @staticmethod
     def _turned_distances(
