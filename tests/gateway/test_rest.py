@@ -172,6 +172,9 @@ async def test_bad_input_is_400_with_the_field(client: httpx.AsyncClient) -> Non
     # An order the window cannot hold: 400 naming the limit (n must mean n).
     r = await client.post("/v1/guard/check", json={**RED, "seq": 77, "options": {"n": 9}}, headers=h)
     assert r.status_code == 400 and "options.n is 9" in r.text and "at most" in r.text
+    # A yaw rate no vehicle turns at (the limit is 3 rad/s either way): 400 naming the field.
+    r = await client.post("/v1/guard/check", json={**RED, "seq": 78, "ego": {"yaw_rate": 5.0}}, headers=h)
+    assert r.status_code == 400 and r.json()["detail"][0]["loc"] == "ego.yaw_rate"
 
 
 async def test_revised_decisions_leave_an_audit_record(
