@@ -239,8 +239,9 @@ class Tracker:
         """Track ids, velocity estimates and box-scale cues for ``entities`` seen at ``timestamp``.
 
         ``history`` holds the window's earlier steps, oldest first. Entities that carry an id keep it; the
-        others are matched to recent tracks or get ``new_id(i)``. ``ego_speed`` (m/s), when known, adds a
-        "static in the world" hypothesis for tracks with no velocity yet, which matters at low step rates.
+        others are matched to recent tracks or get ``new_id(i)``. ``ego_speed`` (m/s), when known, widens the
+        prediction of a track with no velocity yet from "did not move in the ego frame" to any speed between that
+        and "standing still in the world", which matters at low step rates.
         ``ego_yaw_rate`` (rad/s, left > 0), when known and not zero, turns the window's positions into this
         step's frame before they are compared (at 0.5 rad/s a car 30 m away moves 15 m a second in a frame
         that turns with the ego: without it, a turning ego loses its tracks and finite differences see
