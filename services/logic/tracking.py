@@ -297,13 +297,12 @@ class Tracker:
                     and track.last.y is not None
                     and dt >= s.min_motion_dt_s
                 ):
+                    before = _track_velocity(track, s.min_motion_dt_s)
                     if turn is None:
                         raw = ((e.position[0] - track.last.x) / dt, (e.position[1] - track.last.y) / dt)
-                        before = _track_velocity(track, s.min_motion_dt_s)
                     else:
                         px, py = turn.point(track.last.x, track.last.y, dt)
                         raw = ((e.position[0] - px) / dt - turn.speed, (e.position[1] - py) / dt)
-                        before = _track_velocity(track, s.min_motion_dt_s)
                         if before is not None:
                             before = turn.relative_velocity(before[0], before[1], dt)
                     if before is not None:
@@ -411,10 +410,12 @@ class Tracker:
         pos_pair = e_has_pos[:, None] & t_has_pos[None, :]
         if pos_pair.any():
             if turn is not None:
-                dist = self._turned_distances(turn, e_pos, e_vel, e_has_vel, t_pos, t_vel, t_has_vel, t_dt)
+                dist = self._turned_distances(
+                    turn, e_pos, e_vel, e_has_vel, t_pos, t_vel, t_has_vel, t_dt, known
+                )
             else:
                 dist = self._straight_distances(
-                    ego_speed, e_pos, e_vel, e_has_vel, t_pos, t_vel, t_has_vel, t_dt
+                    ego_speed, e_pos, e_vel, e_has_vel, t_pos, t_vel, t_has_vel, t_dt, known
                 )
             gate = s.max_distance_m * scale
             ok = pos_pair & (dist <= gate)
@@ -463,6 +464,7 @@ class Tracker:
         t_vel: _F,
         t_has_vel: _B,
         t_dt: _F,
+        known: _B,
     ) -> _F:
         """Distances of the step's entities (rows) to the tracks' predicted places (columns), the ego driving
         straight between steps. Constant-velocity prediction: the track's own estimate, else the entity's
@@ -476,7 +478,6 @@ class Tracker:
         pred = t_pos[None, :, :] + vel * t_dt[None, :, None]
         dist: _F = np.hypot(*np.moveaxis(e_pos[:, None, :] - pred, -1, 0))
         if ego_speed is not None and ego_speed > 0.0:
-            known = t_has_vel[None, :] | e_has_vel[:, None]
             moved = e_pos[:, None, :] - t_pos[None, :, :]
             along = np.clip(moved[..., 0], -ego_speed * t_dt[None, :], 0.0)
             d_traffic = np.hypot(moved[..., 0] - along, moved[..., 1])
@@ -493,6 +494,7 @@ class Tracker:
         t_vel: _F,
         t_has_vel: _B,
         t_dt: _F,
+        known: _B,
     ) -> _F:
         """Distances of the step's entities (rows) to the tracks' predicted places (columns) while the ego
         turns: every track's last position is first turned into this step's frame, as if standing still in the
@@ -509,7 +511,6 @@ class Tracker:
         gx, gy = t_vel[:, 0] + v, t_vel[:, 1]
         ground = np.stack((c * gx + sn * gy, -sn * gx + c * gy), axis=1)
         e_ground = e_vel + np.array([v, 0.0])
-        known = t_has_vel[None, :] | e_has_vel[:, None]
         vel = np.where(t_has_vel[None, :, None], ground[None, :, :], e_ground[:, None, :])
         pred = still[None, :, :] + vel * t_dt[None, :, None]
         dist = np.hypot(*np.moveaxis(e_pos[:, None, :] - pred, -1, 0))

@@ -463,13 +463,15 @@ def test_yaw_rate_keeps_tracks_and_velocities_while_the_ego_turns(rate_hz: float
             assert v is not None
             assert v[0] == pytest.approx(-speed, abs=0.3)
             assert v[1] == pytest.approx(0.0, abs=0.3)
-    # Without the yaw rate the turning frame shows up as motion (and at 1 Hz as lost tracks).
+    # Without the yaw rate the turning frame shows up as motion at 10 Hz, and at 1 Hz as lost tracks.
     plain_ids, plain_vels = run(with_yaw=False)
-    lateral = [abs(v[1]) for frame in plain_vels[1:] for v in frame.values() if v is not None]
-    assert not lateral or max(lateral) > 3.0
     if rate_hz == 1.0:
         with pytest.raises(AssertionError):
             assert_stable(plain_ids)
+    else:
+        assert_stable(plain_ids)
+        lateral = [abs(v[1]) for frame in plain_vels[1:] for v in frame.values() if v is not None]
+        assert len(lateral) == 4 * (len(frames) - 1) and min(lateral) > 3.0
 
 
 def test_ego_turn_moves_a_standing_point_as_a_circle_does() -> None:
