@@ -194,9 +194,8 @@ class Scene:
     world: dict[str, float] = field(default_factory=dict)  # ego world pose, for logs
     path: tuple[tuple[float, float], ...] | None = None  # the ego's planned route ahead, ego frame (ego.path)
     in_junction: bool | None = None  # intersection-like environments: the ego is on a junction lane
-    yaw_rate: float | None = (
-        None  # the ego's heading change over the last step / its length (rad/s, left > 0)
-    )
+    # The ego's heading change over the last step divided by its length (rad/s, left > 0); None at the first.
+    yaw_rate: float | None = None
 
     def in_lane(self, offset: int) -> tuple[Other, ...]:
         """Vehicles in the lane ``offset`` lanes to the ego's left (+1), own lane (0) or right (-1)."""

@@ -102,10 +102,6 @@ NOISE_LEVELS: dict[str, NoiseConfig] = {
             light_flicker=0.02,
         ),
         NoiseConfig("miss20", miss_rate=0.2),
-        # An object list without velocities (a detector with no tracker of its own): with the ego's yaw rate
-        # from odometry, and without it (the tracker then takes the ego to drive straight between steps).
-        NoiseConfig("positions", velocities=False, yaw_rate=True),
-        NoiseConfig("positions-noyaw", velocities=False),
         NoiseConfig("miss20burst", miss_rate=0.2, burst_steps=3.0),
         # The degraded condition: an object list from a fusion stack on a bad day, every effect at once:
         # 10 % misses in bursts of 2 steps, 0.3 m and 0.3 m/s of white noise per axis and step (nothing filters
@@ -120,6 +116,10 @@ NOISE_LEVELS: dict[str, NoiseConfig] = {
             light_flicker=0.1,
             light_misread=0.02,
         ),
+        # An object list without velocities (a detector with no tracker of its own): with the ego's yaw rate
+        # from odometry, and without it (the tracker then takes the ego to drive straight between steps).
+        NoiseConfig("positions", velocities=False, yaw_rate=True),
+        NoiseConfig("positions-noyaw", velocities=False),
     )
 }
 

@@ -373,6 +373,7 @@ def _rollouts(args: tuple[Sequence[int], str, int | None, float]) -> list[Rollou
                     new_id=_track_namer(t + 1),
                     ego_speed=step.ego.speed,
                     ego_yaw_rate=step.ego.yaw_rate,
+                    history_turns=[r.turn for r in history],
                 )
                 assessment, feats = step_features(
                     logic,
