@@ -11,6 +11,7 @@ against another checkout of the code (e.g. a worktree of main), interleaved proc
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import random
@@ -19,6 +20,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -164,11 +166,46 @@ def _time_tree(tree: Path, steps_path: Path, rounds: int, *, pure: bool = False)
     return medians
 
 
+@contextlib.contextmanager
+def checkout(rev: str) -> Iterator[Path]:
+    """A temporary checkout of ``rev`` of this repository (a detached git worktree), its logic modules compiled
+    where that revision compiles them (``setup.py``), removed afterwards."""
+    with tempfile.TemporaryDirectory() as tmp:
+        tree = Path(tmp) / "baseline"
+        subprocess.run(
+            ["git", "-C", str(ROOT), "worktree", "add", "--detach", "-q", str(tree), rev],
+            check=True,
+            capture_output=True,
+        )
+        try:
+            if (tree / "setup.py").exists():
+                subprocess.run(
+                    [sys.executable, "setup.py", "-q", "build_ext", "--inplace"],
+                    cwd=tree,
+                    check=True,
+                    capture_output=True,
+                )
+            yield tree
+        finally:
+            subprocess.run(
+                ["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)], capture_output=True
+            )
+
+
 def compare(
-    out_dir: Path, baseline: Path, *, pairs: int = 6, steps: int = 300, rounds: int = 4, entities: int = 20
+    out_dir: Path,
+    baseline: Path,
+    *,
+    pairs: int = 6,
+    steps: int = 300,
+    rounds: int = 4,
+    entities: int = 20,
+    results_name: str = "logic_compare",
+    label: str | None = None,
 ) -> dict[str, Any]:
     """This checkout (compiled, and pure Python) against ``baseline``'s code, interleaved: each of ``pairs``
-    rounds runs one worker per variant, in rotating order, on the same steps."""
+    rounds runs one worker per variant, in rotating order, on the same steps. Written to ``results_name``.md/.json;
+    ``label`` names the baseline in them (default: its path)."""
     variants: dict[str, tuple[Path, bool]] = {
         "baseline": (baseline.resolve(), False),
         "this (compiled)": (ROOT, False),
@@ -226,7 +263,7 @@ def compare(
     lines = [
         "# Logic benchmark: this checkout against a baseline checkout, interleaved\n",
         f"Machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}; each worker pinned to one core. "
-        f"Baseline: `{baseline}`. Per worker: {steps} steps of {entities} entities, n=4, {rounds} timed rounds "
+        f"Baseline: {label or f'`{baseline}`'}. Per worker: {steps} steps of {entities} entities, n=4, {rounds} timed rounds "
         f"(physics on and off alternating); {pairs} workers per variant in rotating order. Load average "
         f"{load_before[0]:.2f} before, {load_after[0]:.2f} after (1 min).\n",
         "| variant | clock | with physics, median µs | without, median µs | physics ratio | ratio, paired | "
@@ -240,7 +277,13 @@ def compare(
                 f"{row[f'physics_ratio{clock}']} | {row[f'physics_ratio{clock}_paired']} | "
                 f"{row.get(f'physics{clock}_vs_baseline', 1.0)} | {row.get(f'no_physics{clock}_vs_baseline', 1.0)} |"
             )
-    write(out_dir, "logic_compare", results, "\n".join(lines) + "\n")
+    this = summary["this (compiled)"]
+    lines.append(
+        "\nThis checkout's step with the physics against the baseline's own step (its physics, if it has any): "
+        f"{this['physics_vs_baseline']}x wall, {this['physics_cpu_vs_baseline']}x CPU. Within this checkout, "
+        f"the physics costs {this['physics_ratio_paired']}x the step without it (paired)."
+    )
+    write(out_dir, results_name, results, "\n".join(lines) + "\n")
     return results
 
 
@@ -248,13 +291,42 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.logic")
     sub = parser.add_subparsers(dest="command", required=True)
     c = sub.add_parser("compare", help="this checkout against a baseline checkout, interleaved")
-    c.add_argument("--baseline", type=Path, required=True, help="a checkout of the code to compare against")
+    which = c.add_mutually_exclusive_group(required=True)
+    which.add_argument("--baseline", type=Path, help="a checkout of the code to compare against")
+    which.add_argument(
+        "--baseline-rev",
+        help="a revision of this repository to compare against (checked out and compiled in a temporary folder), "
+        "e.g. 1bbf4a7^ for the logic before issue #13's physics",
+    )
     c.add_argument("--pairs", type=int, default=6)
     c.add_argument("--steps", type=int, default=300)
     c.add_argument("--rounds", type=int, default=4)
     c.add_argument("--out", type=Path, default=ROOT / "bench" / "results")
+    c.add_argument("--name", default="logic_compare", help="results file name (default logic_compare)")
     args = parser.parse_args(argv)
-    results = compare(args.out, args.baseline, pairs=args.pairs, steps=args.steps, rounds=args.rounds)
+    if args.baseline_rev is not None:
+        with checkout(args.baseline_rev) as tree:
+            revision = subprocess.run(
+                ["git", "-C", str(tree), "rev-parse", "--short", "HEAD"], capture_output=True, text=True
+            ).stdout.strip()
+            results = compare(
+                args.out,
+                tree,
+                pairs=args.pairs,
+                steps=args.steps,
+                rounds=args.rounds,
+                results_name=args.name,
+                label=f"revision `{args.baseline_rev}` ({revision})",
+            )
+    else:
+        results = compare(
+            args.out,
+            args.baseline,
+            pairs=args.pairs,
+            steps=args.steps,
+            rounds=args.rounds,
+            results_name=args.name,
+        )
     print(json.dumps(results["summary"], indent=2))
     return 0
 

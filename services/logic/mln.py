@@ -123,6 +123,11 @@ class CompiledMLN:
         self.components = self._components(max_component_atoms)
         self.in_component = {a for comp in self.components for a in comp.atoms}
         self._mask_cache: dict[tuple[int, int, int], int] = {}
+        self._literals_by_kind: dict[tuple[int, int], tuple[tuple[int, int], ...]] = {}
+        # Horn rules with target literals (position in self.horn) that an entity's literal mask satisfies, per
+        # mask: the same masks recur from step to step, and a rule set has tens of Horn rules to test on each.
+        self._horn_targeted = [(k, f.horn_pos, f.horn_neg) for k, f in enumerate(self.horn) if f.targets]
+        self._horn_by_mask: dict[int, tuple[int, ...]] = {}
         self.needs_history = any(f.zs or f.any_lag or f.max_lag > 0 for f in self.formulas)
 
     # --- compilation ---------------------------------------------------------------------------------------
@@ -275,10 +280,19 @@ class CompiledMLN:
         sig = observed.signature
         mask = self._mask_cache.get(sig)
         if mask is None:
+            region, cls, cues = sig
+            literals = self._literals_by_kind.get((region, cls))
+            if literals is None:
+                # The literals whose region and class fit this kind of entity: (cue bit, literal bit).
+                literals = self._literals_by_kind[(region, cls)] = tuple(
+                    (pred.cue_bit, 1 << i)
+                    for i, pred in enumerate(self.target_literals)
+                    if pred.holds(region, cls, pred.cue_bit)
+                )
             mask = 0
-            for i, pred in enumerate(self.target_literals):
-                if pred.holds(*sig):
-                    mask |= 1 << i
+            for cue_bit, bit in literals:
+                if cues & cue_bit:
+                    mask |= bit
             if len(self._mask_cache) < 65_536:
                 self._mask_cache[sig] = mask
         return mask
@@ -293,22 +307,41 @@ class CompiledMLN:
         by_mask: dict[int, list[str]] = {}
         for track, mask in entities.items():
             by_mask.setdefault(mask, []).append(track)
-        for f in self.horn:
-            if not _env_holds(f.env, 0, env_bits):
-                continue
+        # The entities' distinct masks that satisfy each Horn rule's target literals, in the masks' order.
+        matches: dict[int, list[list[str]]] = {}
+        cache = self._horn_by_mask
+        for mask, tracks in by_mask.items():
+            rules = cache.get(mask)
+            if rules is None:
+                rules = tuple(
+                    k for k, pos, neg in self._horn_targeted if mask & pos == pos and not mask & neg
+                )
+                if len(cache) < 65_536:
+                    cache[mask] = rules
+            for k in rules:
+                hit = matches.get(k)
+                if hit is None:
+                    matches[k] = [tracks]
+                else:
+                    hit.append(tracks)
+        for k, f in enumerate(self.horn):
             if not f.targets:
+                if not _env_holds(f.env, 0, env_bits):
+                    continue
                 count = 1
                 firings.append((f.index, None))
             else:
+                groups = matches.get(k)
+                if groups is None or not _env_holds(f.env, 0, env_bits):
+                    continue
                 count = 0
-                for mask, tracks in by_mask.items():
-                    if mask & f.horn_pos == f.horn_pos and not mask & f.horn_neg:
-                        count += len(tracks)
-                        firings.extend((f.index, t) for t in tracks)
-            if count:
-                counts[f.index] = count
-                assert f.horn_head is not None
-                fired.add(f.horn_head)
+                fi = f.index
+                for tracks in groups:
+                    count += len(tracks)
+                    firings.extend([(fi, t) for t in tracks])
+            counts[f.index] = count
+            assert f.horn_head is not None
+            fired.add(f.horn_head)
         return fired, firings, counts
 
     def _ground_count(self, f: CompiledFormula, w: Window) -> list[tuple[str | None, int]]:
@@ -386,12 +419,12 @@ class CompiledMLN:
             if f.hard:
                 if t1 and not t0:
                     clamp[a] = True
-                    support[a].extend((f.index, tr, lag) for tr, lag in groundings)
+                    support[a].extend([(f.index, tr, lag) for tr, lag in groundings])
                 continue
             delta = f.weight * len(groundings) * (int(t1) - int(t0))
             unary[a] += delta
             if delta > 0:
-                support[a].extend((f.index, tr, lag) for tr, lag in groundings)
+                support[a].extend([(f.index, tr, lag) for tr, lag in groundings])
         marginals = [0.0] * n
         map_state = [False] * n
         for a in range(n):
@@ -422,7 +455,7 @@ class CompiledMLN:
             groundings = self._ground_count(f, window)
             counts.append(len(groundings))
             if groundings and f.weight > 0 and f.source.head is not None and not f.source.head.negated:
-                support[f.atoms[-1]].extend((fi, tr, lag) for tr, lag in groundings)
+                support[f.atoms[-1]].extend([(fi, tr, lag) for tr, lag in groundings])
         key = (
             tuple(unary[a] for a in comp.atoms),
             tuple(clamp[a] for a in comp.atoms),

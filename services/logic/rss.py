@@ -225,6 +225,13 @@ class EgoKinematics:
     # The lane change's sampled times (the horizon's, then the response time after it) with the ego's lateral
     # move by then at the lane-change speed (before the lane width caps it).
     lane_change: tuple[tuple[float, float], ...]
+    # The same values as above at the horizon's end under 'accelerate' (and 'stop''s travel), as plain floats:
+    # the first test of every entity reads them, and a float field is read without unpacking two tuples.
+    accel_end_speed: float
+    accel_end_dist: float
+    accel_end_rear_same: float
+    accel_end_rear_opposite: float
+    stop_end_dist: float
 
 
 def ego_kinematics(ego_speed: float, horizon_s: float, p: RssParameters) -> EgoKinematics:
@@ -249,11 +256,16 @@ def ego_kinematics(ego_speed: float, horizon_s: float, p: RssParameters) -> EgoK
         lateral(0.0, 0.0, p),
         lateral(p.lane_change_mps, 0.0, p),
         tuple((t, p.lane_change_mps * t) for t in (*times, horizon_s + p.response_time_s)),
+        speeds[0][-1],
+        dist[0][-1],
+        same[0][-1],
+        opposite[0][-1],
+        dist[3][-1],
     )
 
 
 # Not Final: a compiled default argument cannot read a Final tuple (mypyc raises NameError at the call).
-_NO_MARGINS = (0.0, 0.0, 0.0, 0.0)
+_NO_MARGINS: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
 
 
 def longitudinal_check(
@@ -262,7 +274,7 @@ def longitudinal_check(
     body: Body,
     ego_body: Body,
     p: RssParameters,
-    release_margins_m: tuple[float, ...] = _NO_MARGINS,
+    release_margins_m: tuple[float, float, float, float] = _NO_MARGINS,
     lateral_always: bool = False,
 ) -> LongitudinalVerdict | None:
     """The RSS check of an entity ahead (``rel.s`` > 0) for each longitudinal action over the horizon, or None
@@ -293,16 +305,23 @@ def longitudinal_check(
     hold = p.accelerate_hold_s
     min_gap = p.min_gap_m
     # Clearly safe for every action (the fastest ego, the largest minimum, the largest margin): done.
-    faster = kin.speeds[0][last] - vs
-    closing = kin.dist[0][last] - vs * horizon + (0.0 if faster < 0.0 else faster) * hold
+    faster = kin.accel_end_speed - vs
+    closing = kin.accel_end_dist - vs * horizon + (0.0 if faster < 0.0 else faster) * hold
     if oncoming:
         front_oncoming = _front_opposite(vs, p)
-        need = kin.rear_opposite[0][last] + front_oncoming
+        need = kin.accel_end_rear_opposite + front_oncoming
     else:
-        need = kin.rear_same[0][last] - front
+        need = kin.accel_end_rear_same - front
         if need < 0.0:
             need = 0.0
-    if s0 - clearance - (0.0 if closing < 0.0 else closing) > need + min_gap + max(release_margins_m):
+    # The largest release margin (max() of a tuple, written out: a call and an iterator fewer).
+    m0, m1, m2, m3 = release_margins_m
+    widest = m0 if m0 >= m1 else m1
+    if m2 > widest:
+        widest = m2
+    if m3 > widest:
+        widest = m3
+    if s0 - clearance - (0.0 if closing < 0.0 else closing) > need + min_gap + widest:
         return None
     if lateral_always:
         # A conflict point is in the way while the entity crosses it, not after: no room to hold a speed is
@@ -351,7 +370,7 @@ def longitudinal_check(
         if close[k] and k < last:
             inner.append(k)
     close_end = close[last]
-    held_speed = vs - kin.speeds[0][last]
+    held_speed = vs - kin.accel_end_speed
     dists = kin.dist
     unsafe: list[bool] = []
     worst: list[tuple[float, float]] = []
@@ -537,7 +556,7 @@ def clearing(kin: EgoKinematics, rel: Relative, body: Body, ego_body: Body) -> b
     the ego however hard the ego brakes. A vehicle behind that is faster than the ego is coming up on it (in its
     lane, or in the lane it may change into), so being behind does not put it out of the way."""
     h = kin.horizon_s
-    s_end = rel.s + rel.vs * h - kin.dist[3][-1]
+    s_end = rel.s + rel.vs * h - kin.stop_end_dist
     if s_end < -(body.half_length + ego_body.half_length) and (rel.s > 0.0 or rel.vs <= kin.speed):
         return True
     d_end = rel.d + rel.vd * h
