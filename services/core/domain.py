@@ -299,10 +299,20 @@ class FormulaInfo(_Model):
 
 
 class RuleSetInfo(_Model):
-    """The rule set a server decides with."""
+    """The rule set a server decides a tenant's steps with (its own, or the default)."""
 
     version: str = Field(description="What decisions report as rules_version.")
     source: str = Field(description="The rule file it was read from.")
     server_version: str
     constraints: tuple[ConstraintInfo, ...]
     formulas: tuple[FormulaInfo, ...]
+
+
+class RulesReloaded(RuleSetInfo):
+    """A reload's answer: the default rule set now in force (what every tenant without a rule set of its own
+    decides on), and the version each tenant's own rule set has now."""
+
+    tenants: dict[str, str] = Field(
+        default_factory=dict,
+        description="Each tenant with a rule set of its own (GUARDAD_LOGIC_TENANT_RULES): its rules_version.",
+    )

@@ -139,5 +139,14 @@ async def serve(server: ServerSettings) -> None:
         create_app(server, core),
         partial(create_grpc_server, core),
         core.close,
-        reload=core.reload_rules,
+        reload=core.reload_rules if core.rules_here else _no_rules_here,
+    )
+
+
+async def _no_rules_here() -> None:
+    """SIGHUP to a gateway in remote mode: it has no rule files to read (each of its workers would forward the
+    reload otherwise, to whichever logic process each call reached)."""
+    log.warning(
+        "SIGHUP: the rules are the logic service's (GUARDAD_GATEWAY_LOGIC_TARGET), nothing reloaded here: "
+        "POST /v1/rules:reload reloads the logic process it reaches, SIGHUP to a logic process reloads that one"
     )

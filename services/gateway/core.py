@@ -16,7 +16,7 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 from services.core import tracing
-from services.core.domain import Decision, Environment, RuleSetInfo, Step
+from services.core.domain import Decision, Environment, RuleSetInfo, RulesReloaded, Step
 from services.core.errors import GuardError, InvalidInput, TooLarge
 from services.core.fallback import decided
 from services.gateway.auth import ApiKeyAuth
@@ -26,7 +26,7 @@ from services.gateway.ports import LogicPort, PerceptionPort, RevisionPort
 from services.gateway.ratelimit import TenantRateLimiter
 from services.gateway.schema import BatchItem, CheckInput, CheckOptions, CheckResponse
 from services.gateway.settings import GatewaySettings
-from services.logic.core import Verdict
+from services.logic.core import LogicCore, Verdict
 from services.revision.core import RevisionRequest
 
 if TYPE_CHECKING:  # perception loads only where it is configured (services.gateway.app)
@@ -72,12 +72,18 @@ class GatewayCore:
         """Let an admin key through (for the admin endpoints); raise for anything else."""
         self.auth.admin(authorization)
 
-    async def rules(self) -> RuleSetInfo:
-        """The rule set in force (of the logic service, in remote mode)."""
-        return await self.logic.rules()
+    @property
+    def rules_here(self) -> bool:
+        """Whether the rules are this process's (the logic in process), not a remote logic service's."""
+        return isinstance(self.logic, LogicCore)
 
-    async def reload_rules(self) -> RuleSetInfo:
-        """Reload the rule file, validated before it replaces the rules in force (see LogicCore.reload_rules)."""
+    async def rules(self, tenant: str) -> RuleSetInfo:
+        """The rule set ``tenant``'s steps are decided on (by the logic service, in remote mode)."""
+        return await self.logic.rules(tenant)
+
+    async def reload_rules(self) -> RulesReloaded:
+        """Reload every rule file, all validated before any replaces the rules in force (see
+        LogicCore.reload_rules); in remote mode the logic service's (the process the call reaches)."""
         return await self.logic.reload_rules()
 
     async def check(self, tenant: str, request: CheckInput) -> CheckResponse:

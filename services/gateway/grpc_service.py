@@ -102,8 +102,8 @@ class GuardServicer(gateway_pb2_grpc.GuardServicer):
         return gateway_pb2.ResetSessionResponse(reset=await self.core.reset(tenant, request.session_id))
 
     async def GetRules(self, request: types_pb2.GetRulesRequest, context: Context) -> types_pb2.RuleSetInfo:
-        self.core.authenticate(_authorization(context))
-        return rules_to_proto(await self.core.rules())
+        tenant = self.core.authenticate(_authorization(context))
+        return rules_to_proto(await self.core.rules(tenant))
 
     async def StreamSession(
         self, request_iterator: AsyncIterator[gateway_pb2.CheckRequest], context: Context

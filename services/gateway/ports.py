@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Protocol
 
-from services.core.domain import Decision, RuleSetInfo, Step
+from services.core.domain import Decision, RuleSetInfo, RulesReloaded, Step
 from services.core.errors import InvalidInput
 from services.logic.core import LogicResult
 from services.revision.core import RevisionRequest, RevisionResult
@@ -22,9 +22,9 @@ class LogicPort(Protocol):
 
     async def reset(self, tenant: str, session_id: str) -> bool: ...
 
-    async def rules(self) -> RuleSetInfo: ...
+    async def rules(self, tenant: str | None = None) -> RuleSetInfo: ...
 
-    async def reload_rules(self) -> RuleSetInfo: ...
+    async def reload_rules(self) -> RulesReloaded: ...
 
     async def ready(self) -> bool: ...
 

@@ -7,7 +7,7 @@ from typing import Annotated
 from fastapi import FastAPI, Header, Path, Response
 from fastapi.routing import APIRoute
 
-from services.core.domain import RuleSetInfo
+from services.core.domain import RuleSetInfo, RulesReloaded
 from services.core.health import DependencyCheck
 from services.core.rest import (
     add_docs_routes,
@@ -36,7 +36,7 @@ CHECK_ERRORS = error_responses(*_AUTH, 404, 409, 429, 503, 504)
 BATCH_ERRORS = error_responses(*_AUTH, 429)
 RESET_ERRORS = error_responses(*_AUTH, 503)
 RULES_ERRORS = error_responses(401, 403, 503)
-RELOAD_ERRORS = error_responses(400, 401, 403, 409, 413, 503)
+RELOAD_ERRORS = error_responses(400, 401, 403, 413, 503)
 
 
 def create_app(settings: ServerSettings, core: GatewayCore, *, hot_route: bool = True) -> FastAPI:
@@ -79,18 +79,21 @@ def create_app(settings: ServerSettings, core: GatewayCore, *, hot_route: bool =
 
     @app.get("/v1/rules", response_model=RuleSetInfo, responses=RULES_ERRORS)
     async def rules(authorization: Authorization = None) -> Response:
-        core.authenticate(authorization)
-        return model_response(await core.rules())
+        """The rule set the caller's steps are decided on: its tenant's own, or the default."""
+        tenant = core.authenticate(authorization)
+        return model_response(await core.rules(tenant))
 
-    @app.post("/v1/rules:reload", response_model=RuleSetInfo, responses=RELOAD_ERRORS)
+    @app.post("/v1/rules:reload", response_model=RulesReloaded, responses=RELOAD_ERRORS)
     async def reload_rules(authorization: Authorization = None) -> Response:
-        """Read the rule file again (admin key): the new rules replace the old only if the file is valid (else
-        400 with the file:line:col error, and the old rules stay). With several workers, the worker that took
-        the request reloads first; only if the file is valid does it have every worker reload (SIGHUP through
-        the supervisor; each validates the file again), so the answer is this worker's new rules."""
+        """Read every rule file again (admin key): the default and each tenant's; the new rules replace the old
+        only if every file is valid (else 400 with the first bad file's file:line:col error, and the old rules
+        stay). With several workers, the worker that took the request reloads first; only if the files are
+        valid does it have every worker reload (SIGHUP through the supervisor; each validates the files again),
+        so the answer is this worker's new rules. In remote mode the call is forwarded to the logic service
+        (one logic process: the one the call reaches) and its answer returned."""
         core.authorize_admin(authorization)
         info = await core.reload_rules()
-        if settings.workers > 1:
+        if settings.workers > 1 and core.rules_here:
             reload_every_worker()
         return model_response(info)
 

@@ -11,17 +11,25 @@ import grpc
 import grpc.aio
 
 from services.core import tracing
-from services.core.domain import Decision, RuleSetInfo, Step
-from services.core.errors import Conflict
+from services.core.domain import Decision, RuleSetInfo, RulesReloaded, Step
 from services.core.remote import call_with_retry, remote_error, serving
 from services.core.service_auth import client_interceptors
 from services.core.tls import ClientTls, aio_channel
 from services.core.wire import rules_from_proto
-from services.logic.convert import decision_to_proto, step_to_proto, update_response_from_proto
+from services.logic.convert import (
+    decision_to_proto,
+    reloaded_from_proto,
+    step_to_proto,
+    update_response_from_proto,
+)
 from services.logic.core import LogicResult
-from services.proto_gen.guardad.v1 import logic_pb2, logic_pb2_grpc, types_pb2
+from services.proto_gen.guardad.v1 import logic_pb2, logic_pb2_grpc
 
 SERVICE_NAME = logic_pb2.DESCRIPTOR.services_by_name["Logic"].full_name
+
+# A reload reads and compiles every rule file (up to GUARDAD_LOGIC_MAX_TENANT_RULE_SETS + 1 of them, each up to
+# GUARDAD_LOGIC_MAX_RULES_BYTES): longer than a step may take, so its own bound.
+RELOAD_TIMEOUT_S = 30.0
 
 
 class GrpcLogicClient:
@@ -80,20 +88,26 @@ class GrpcLogicClient:
     async def ready(self) -> bool:
         return await serving(self._channel, SERVICE_NAME, self.timeout_s)
 
-    async def rules(self) -> RuleSetInfo:
-        """The rule set the logic service decides with."""
+    async def rules(self, tenant: str | None = None) -> RuleSetInfo:
+        """The rule set the logic service decides ``tenant``'s steps with (None: its default)."""
+        request = logic_pb2.GetTenantRulesRequest(tenant=tenant or "")
         try:
-            response = await self._stub.GetRules(types_pb2.GetRulesRequest(), timeout=self.timeout_s)
+            response = await self._stub.GetRules(request, timeout=self.timeout_s)
         except grpc.aio.AioRpcError as exc:
             raise remote_error(exc, "logic") from None
         return rules_from_proto(response)
 
-    async def reload_rules(self) -> RuleSetInfo:
-        # A remote logic service may run many replicas, and a call reaches one: each process reloads itself.
-        raise Conflict(
-            "the rules live in the logic service (GUARDAD_GATEWAY_LOGIC_TARGET): reload them there, with SIGHUP "
-            "to every logic process (or a rollout)"
-        )
+    async def reload_rules(self) -> RulesReloaded:
+        """Have the logic service reload its rule files (``Logic/ReloadRules``): its answer, or its RuleError.
+        The call reaches one logic process (and its workers), not every replica behind the target; not
+        retried."""
+        try:
+            response = await self._stub.ReloadRules(
+                logic_pb2.ReloadRulesRequest(), timeout=RELOAD_TIMEOUT_S, metadata=tracing.grpc_metadata()
+            )
+        except grpc.aio.AioRpcError as exc:
+            raise remote_error(exc, "logic") from None
+        return reloaded_from_proto(response)
 
     async def dependencies(self) -> dict[str, bool]:
         """The logic service (its own /health/deps says how its store is)."""

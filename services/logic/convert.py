@@ -3,12 +3,14 @@
 
 from __future__ import annotations
 
-from services.core.domain import Step
+from services.core.domain import RulesReloaded, Step
 from services.core.errors import InvalidInput
 from services.core.wire import (
     decision_from_proto,
     decision_to_proto,
     required,
+    rules_from_proto,
+    rules_to_proto,
     step_from_proto,
     step_to_proto,
 )
@@ -20,6 +22,8 @@ __all__ = [
     "decision_from_proto",
     "decision_to_proto",
     "order_from_proto",
+    "reloaded_from_proto",
+    "reloaded_to_proto",
     "step_from_proto",
     "step_to_proto",
     "update_response_from_proto",
@@ -81,3 +85,12 @@ def update_response_from_proto(message: logic_pb2.UpdateResponse, step: Step) ->
         earlier = tuple(step_from_proto(s, where="earlier").model_dump_json() for s in message.earlier)
         verdict = Verdict(step, decision, message.hard_allowed, message.soft_allowed, earlier)
     return LogicResult(decision, verdict, replayed=message.replayed, degraded=message.degraded)
+
+
+def reloaded_to_proto(info: RulesReloaded) -> logic_pb2.ReloadRulesResponse:
+    return logic_pb2.ReloadRulesResponse(rules=rules_to_proto(info), tenants=info.tenants)
+
+
+def reloaded_from_proto(message: logic_pb2.ReloadRulesResponse) -> RulesReloaded:
+    required(message, "rules", "reload")
+    return RulesReloaded(**dict(rules_from_proto(message.rules)), tenants=dict(message.tenants))

@@ -11,10 +11,12 @@ import hashlib
 import logging
 import time
 from collections import OrderedDict
-from dataclasses import dataclass, replace
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 from services.core import action_space, tracing
-from services.core.domain import Action, Decision, RuleSetInfo, Step, Strategy
+from services.core.domain import Action, Decision, RuleSetInfo, RulesReloaded, Step, Strategy
 from services.core.errors import Conflict, GuardError, InvalidInput, NotFound, NotReady
 from services.core.fallback import caller_answer, conservative_decision, decided
 from services.core.metrics import set_build_info
@@ -144,6 +146,44 @@ def _digest(step_json: str) -> str:
     return hashlib.blake2b(step_json.encode(), digest_size=16).hexdigest()
 
 
+@dataclass(frozen=True, slots=True)
+class RuleSets:
+    """The rule sets in force: the default (GUARDAD_LOGIC_RULES_PATH) and each tenant's own
+    (GUARDAD_LOGIC_TENANT_RULES), loaded together and replaced together."""
+
+    default: SafetyLogic
+    tenants: Mapping[str, SafetyLogic] = field(default_factory=dict)
+
+    @classmethod
+    def load(cls, settings: LogicSettings) -> RuleSets:
+        """Every rule file the settings name, read, validated and compiled as ``guardad rules check`` does; the
+        first that is not valid raises its RuleError (or TooLarge), so either all of them load or none does. A
+        file named more than once is compiled once."""
+        compiled: dict[Path, SafetyLogic] = {}
+
+        def load(path: Path) -> SafetyLogic:
+            if path not in compiled:
+                compiled[path] = SafetyLogic.from_file(path, settings)
+            return compiled[path]
+
+        default = load(settings.rules_path)
+        return cls(default, {tenant: load(path) for tenant, path in settings.tenant_rules})
+
+    def of(self, tenant: str) -> SafetyLogic:
+        """The rules ``tenant``'s steps are decided on."""
+        return self.tenants.get(tenant, self.default)
+
+    @property
+    def versions(self) -> set[str]:
+        return {self.default.rules.version, *(logic.rules.version for logic in self.tenants.values())}
+
+    def reloaded(self) -> RulesReloaded:
+        return RulesReloaded(
+            **dict(self.default.describe()),
+            tenants={tenant: logic.rules.version for tenant, logic in self.tenants.items()},
+        )
+
+
 def make_store(settings: LogicSettings) -> WindowStore:
     if settings.store == "redis":
         return RedisWindowStore.from_topology(
@@ -165,13 +205,18 @@ class LogicCore:
         logic: SafetyLogic,
         store: WindowStore,
         *,
+        tenants: Mapping[str, SafetyLogic] | None = None,
         tracker: Tracker | None = None,
         metrics: LogicMetrics | None = None,
     ) -> None:
-        # The rules in force, replaced whole by reload_rules. Each call reads it once and decides on that
-        # object to the end, so a step in flight during a reload finishes on (and reports) the rules it began with.
-        self.logic = logic
+        """``logic``: the default rules; ``tenants``: each tenant's own (None: the files the settings'
+        tenant_rules name, loaded now)."""
         self.settings = logic.settings
+        if tenants is None:
+            tenants = RuleSets.load(self.settings).tenants if self.settings.tenant_rules else {}
+        # The rules in force, replaced whole by reload_rules. Each call reads it once and decides on the rules it
+        # took to the end, so a step in flight during a reload finishes on (and reports) the rules it began with.
+        self.rule_sets = RuleSets(logic, tenants)
         self.store = store
         self.tracker = tracker or Tracker(
             TrackerSettings(
@@ -180,13 +225,22 @@ class LogicCore:
             )
         )
         self.metrics = metrics or LogicMetrics()
-        self.metrics.rules_info.labels(logic.rules.version).set(1)
+        for version in self.rule_sets.versions:
+            self.metrics.rules_info.labels(version).set(1)
         set_build_info(self.metrics.build_info, SERVER_VERSION, logic.rules.version)
         self.windows = WindowCache(self.settings.window_cache_sessions)
 
     @classmethod
     def from_settings(cls, settings: LogicSettings, *, metrics: LogicMetrics | None = None) -> LogicCore:
-        return cls(SafetyLogic.from_settings(settings), make_store(settings), metrics=metrics)
+        """The core over every rule file the settings name (a bad one raises its RuleError before the store is
+        built) and their store."""
+        rules = RuleSets.load(settings)
+        return cls(rules.default, make_store(settings), tenants=rules.tenants, metrics=metrics)
+
+    @property
+    def logic(self) -> SafetyLogic:
+        """The default rules (of every tenant without rules of its own)."""
+        return self.rule_sets.default
 
     async def update(self, tenant: str, step: Step, *, order: int | None = None) -> LogicResult:
         """Decide one step against its session's window and append it, with the decision, atomically.
@@ -200,7 +254,7 @@ class LogicCore:
                 f"options.n is {order}; this server keeps windows of {limit} steps (GUARDAD_LOGIC_MAX_N), so n "
                 "may be at most that"
             )
-        logic = self.logic  # this step's rules, whatever a reload does meanwhile
+        logic = self.rule_sets.of(tenant)  # this step's rules, whatever a reload does meanwhile
         key = SessionKey(tenant, step.session_id)
         step_json = step.model_dump_json()
         digest = _digest(step_json)
@@ -299,7 +353,7 @@ class LogicCore:
                 f"session {step.session_id!r}: seq {step.seq} needed no revision; nothing to resubmit"
             )
         record = StepRecord.from_bytes(entry.record)
-        logic = self.logic
+        logic = self.rule_sets.of(tenant)
         accepted = caller_answer(step.action, action_space.safe_mask(*logic.allowed_masks(record.active)))
         if accepted is not None:
             action = decided(accepted, step.action.text)
@@ -375,35 +429,48 @@ class LogicCore:
             )
         return out
 
-    async def rules(self) -> RuleSetInfo:
-        """The rule set in force."""
-        return self.logic.describe()
+    async def rules(self, tenant: str | None = None) -> RuleSetInfo:
+        """The rule set ``tenant``'s steps are decided on (its own, or the default); None: the default."""
+        rule_sets = self.rule_sets
+        return (rule_sets.default if tenant is None else rule_sets.of(tenant)).describe()
 
-    async def reload_rules(self) -> RuleSetInfo:
-        """Read the rule file (``rules_path``) again and put it in force if it is valid; a file that is not
-        raises its :class:`RuleError` (or TooLarge) and the rules in force stay. Compiled off the event loop,
-        swapped in one assignment: steps already deciding finish on the old rules, later ones use the new."""
-        path = self.settings.rules_path
+    async def reload_rules(self) -> RulesReloaded:
+        """Read every rule file again (``rules_path`` and each of ``tenant_rules``) and put them in force if all
+        of them are valid; the first that is not raises its :class:`RuleError` (or TooLarge) and the rules in
+        force stay, every tenant's. Compiled off the event loop, swapped in one assignment: steps already
+        deciding finish on the old rules, later ones use the new."""
         try:
-            logic = await asyncio.to_thread(SafetyLogic.from_file, path, self.settings)
+            rule_sets = await asyncio.to_thread(RuleSets.load, self.settings)
         except GuardError as exc:
             self.metrics.rules_reloads.labels("rejected").inc()
-            log.error("rules not reloaded, the old ones (%s) stay: %s", self.logic.rules.version, exc.message)
-            raise
-        previous, self.logic = self.logic, logic
-        self.metrics.rules_reloads.labels("reloaded").inc()
-        if previous.rules.version != logic.rules.version:
-            # 0 before the removal: with several workers the others read what this one's file last held.
-            self.metrics.rules_info.labels(previous.rules.version).set(0)
-            self.metrics.rules_info.remove(previous.rules.version)
-            self.metrics.rules_info.labels(logic.rules.version).set(1)
-            set_build_info(
-                self.metrics.build_info, SERVER_VERSION, logic.rules.version, previous=previous.rules.version
+            log.error(
+                "rules not reloaded, the old ones (%s) stay: %s",
+                ", ".join(sorted(self.rule_sets.versions)),
+                exc.message,
             )
-        log.info(
-            "rules reloaded from %s: version %s (was %s)", path, logic.rules.version, previous.rules.version
-        )
-        return logic.describe()
+            raise
+        previous, self.rule_sets = self.rule_sets, rule_sets
+        self.metrics.rules_reloads.labels("reloaded").inc()
+        before, after = previous.versions, rule_sets.versions
+        for version in before - after:
+            # 0 before the removal: with several workers the others read what this one's file last held.
+            self.metrics.rules_info.labels(version).set(0)
+            self.metrics.rules_info.remove(version)
+        for version in after - before:
+            self.metrics.rules_info.labels(version).set(1)
+        old, new = previous.default.rules.version, rule_sets.default.rules.version
+        if old != new:
+            set_build_info(self.metrics.build_info, SERVER_VERSION, new, previous=old)
+        log.info("rules reloaded from %s: version %s (was %s)", self.settings.rules_path, new, old)
+        for tenant, logic in rule_sets.tenants.items():
+            log.info(
+                "tenant %r's rules reloaded from %s: version %s (was %s)",
+                tenant,
+                logic.rules.source,
+                logic.rules.version,
+                previous.of(tenant).rules.version,
+            )
+        return rule_sets.reloaded()
 
     async def ready(self) -> bool:
         """Always ready once built (its rules are loaded): without the store it still answers, degraded."""

@@ -13,9 +13,11 @@ import grpc.aio
 from services.core.errors import InvalidInput
 from services.core.grpc_errors import build_grpc_server
 from services.core.wire import rules_to_proto
+from services.core.workers import reload_every_worker
 from services.logic.convert import (
     decision_from_proto,
     order_from_proto,
+    reloaded_to_proto,
     step_from_proto,
     update_response_to_proto,
     window_entry_to_proto,
@@ -72,8 +74,17 @@ class LogicServicer(logic_pb2_grpc.LogicServicer):
         entries = await self.core.window(tenant, session)
         return logic_pb2.GetWindowResponse(entries=[window_entry_to_proto(e) for e in entries])
 
-    async def GetRules(self, request: types_pb2.GetRulesRequest, context: Context) -> types_pb2.RuleSetInfo:
-        return rules_to_proto(await self.core.rules())
+    async def GetRules(
+        self, request: logic_pb2.GetTenantRulesRequest, context: Context
+    ) -> types_pb2.RuleSetInfo:
+        return rules_to_proto(await self.core.rules(request.tenant or None))
+
+    async def ReloadRules(
+        self, request: logic_pb2.ReloadRulesRequest, context: Context
+    ) -> logic_pb2.ReloadRulesResponse:
+        info = await self.core.reload_rules()
+        reload_every_worker()  # this process's other workers too (a no-op in a single-process server)
+        return reloaded_to_proto(info)
 
 
 def create_grpc_server(

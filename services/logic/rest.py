@@ -7,7 +7,7 @@ from typing import Annotated
 from fastapi import FastAPI, Path, Query
 from pydantic import BaseModel
 
-from services.core.domain import Decision, RuleSetInfo, Step
+from services.core.domain import Decision, RuleSetInfo, RulesReloaded, Step
 from services.core.errors import InvalidInput
 from services.core.health import DependencyCheck, dependency_up_gauge
 from services.core.rest import (
@@ -20,6 +20,7 @@ from services.core.rest import (
 from services.core.service_auth import require_service_token
 from services.core.settings import ServerSettings
 from services.core.tracing import TraceContext
+from services.core.workers import reload_every_worker
 from services.logic.convert import MAX_ORDER
 from services.logic.core import LogicCore
 
@@ -72,8 +73,22 @@ def create_app(settings: ServerSettings, core: LogicCore) -> FastAPI:
 
     @app.get("/v1/logic/rules")
     async def rules() -> RuleSetInfo:
-        """The rule set in force (reloaded on SIGHUP)."""
+        """The default rule set in force: of every tenant without one of its own."""
         return await core.rules()
+
+    @app.get("/v1/logic/{tenant}/rules")
+    async def tenant_rules(tenant: Tenant) -> RuleSetInfo:
+        """The rule set ``tenant``'s steps are decided on: its own (GUARDAD_LOGIC_TENANT_RULES) or the default."""
+        return await core.rules(tenant)
+
+    @app.post("/v1/logic/rules:reload")
+    async def reload_rules() -> RulesReloaded:
+        """Read every rule file again, as SIGHUP does: put in force only if all are valid (else 400 with the
+        first bad file's file:line:col error, and the old rules stay); then every worker of this process
+        reloads too. The answer is this worker's new rules."""
+        info = await core.reload_rules()
+        reload_every_worker()  # a no-op in a single-process server
+        return info
 
     @app.post("/v1/logic/{tenant}/sessions/{session_id}/steps")
     async def update(

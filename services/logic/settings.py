@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -15,6 +16,8 @@ DEFAULT_RULES = Path(__file__).parent / "rulesets" / "default.mln"
 PredicateSubset = Literal["all", "ego_static", "participants"]
 PositionReference = Literal["centre", "nearest_point"]
 StoreKind = Literal["memory", "redis"]
+
+_MAX_TENANT = 256  # the longest tenant name (the logic service's REST paths take no longer)
 
 
 class LogicSettings(BaseSettings):
@@ -36,6 +39,16 @@ class LogicSettings(BaseSettings):
 
     max_formulas: int = Field(default=10_000, ge=1)
     """Most formulas a rule file may hold."""
+
+    max_tenant_rule_sets: int = Field(default=64, ge=0, le=1024)
+    """Most tenants GUARDAD_LOGIC_TENANT_RULES may name (each of their files is held to the rule file limits)."""
+
+    # After max_tenant_rule_sets: its validator reads the limit.
+    tenant_rules: Annotated[tuple[tuple[str, Path], ...], NoDecode] = ()
+    """Rule sets of their own for some tenants, 'tenant1=/path/a.mln,tenant2=/path/b.mln' (the tenant an API
+    key names, GUARDAD_GATEWAY_API_KEYS; 'default' with auth disabled). Each file is validated at start and
+    reloaded with the default rule set (all of them before any is swapped in); a tenant not named here decides
+    on GUARDAD_LOGIC_RULES_PATH. Paths may not contain commas."""
 
     order: int = Field(default=4, ge=1, le=64, alias="GUARDAD_LOGIC_N")
     """n, the order of the Markov logic: steps the logic sees, the current one included (1 = first-order)."""
@@ -261,6 +274,46 @@ class LogicSettings(BaseSettings):
             raise ValueError(
                 f"GUARDAD_LOGIC_REDIS_WAIT_TIMEOUT_S ({value}) must be under GUARDAD_LOGIC_REDIS_TIMEOUT_S "
                 f"({bound}), which bounds the write and its WAIT together"
+            )
+        return value
+
+    @field_validator("tenant_rules", mode="before")
+    @classmethod
+    def _split_tenant_rules(cls, value: object) -> object:
+        if isinstance(value, Mapping):
+            return tuple(value.items())
+        if not isinstance(value, str):
+            return value
+        pairs = []
+        for entry in filter(None, (part.strip() for part in value.split(","))):
+            tenant, sep, path = entry.partition("=")
+            if not sep or not tenant.strip() or not path.strip():
+                raise ValueError(
+                    f"GUARDAD_LOGIC_TENANT_RULES entries are 'tenant=path', comma-separated; got {entry!r}"
+                )
+            pairs.append((tenant.strip(), path.strip()))
+        return tuple(pairs)
+
+    @field_validator("tenant_rules")
+    @classmethod
+    def _check_tenant_rules(
+        cls, value: tuple[tuple[str, Path], ...], info: ValidationInfo
+    ) -> tuple[tuple[str, Path], ...]:
+        seen: set[str] = set()
+        for tenant, _ in value:
+            if len(tenant) > _MAX_TENANT or any(c.isspace() for c in tenant):
+                raise ValueError(
+                    f"GUARDAD_LOGIC_TENANT_RULES: {tenant[:64]!r} is not a tenant name (at most {_MAX_TENANT} "
+                    "characters, no spaces)"
+                )
+            if tenant in seen:
+                raise ValueError(f"GUARDAD_LOGIC_TENANT_RULES names tenant {tenant!r} twice")
+            seen.add(tenant)
+        limit = info.data.get("max_tenant_rule_sets")
+        if limit is not None and len(value) > limit:
+            raise ValueError(
+                f"GUARDAD_LOGIC_TENANT_RULES names {len(value)} tenants; the limit is {limit} "
+                "(GUARDAD_LOGIC_MAX_TENANT_RULE_SETS)"
             )
         return value
 

@@ -140,7 +140,8 @@ async def test_the_gateway_in_remote_mode_sends_the_token(
     core = await build_gateway(with_token)
     try:
         assert await core.ready()
-        assert (await core.rules()).version
+        assert (await core.rules("default")).version
+        assert (await core.reload_rules()).version  # the forwarded reload carries the token too
     finally:
         await core.close()
     core = await build_gateway(
@@ -148,7 +149,9 @@ async def test_the_gateway_in_remote_mode_sends_the_token(
     )
     try:
         with pytest.raises(Unauthenticated):
-            await core.rules()
+            await core.rules("default")
+        with pytest.raises(Unauthenticated):
+            await core.reload_rules()
     finally:
         await core.close()
 

@@ -25,31 +25,41 @@ _sym_db = _symbol_database.Default()
 from services.proto_gen.guardad.v1 import types_pb2 as guardad_dot_v1_dot_types__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x16guardad/v1/logic.proto\x12\nguardad.v1\x1a\x16guardad/v1/types.proto\"]\n\rUpdateRequest\x12\x0e\n\x06tenant\x18\x01 \x01(\t\x12\x1e\n\x04step\x18\x02 \x01(\x0b\x32\x10.guardad.v1.Step\x12\x12\n\x05order\x18\x03 \x01(\rH\x00\x88\x01\x01\x42\x08\n\x06_order\"\xab\x01\n\x0eUpdateResponse\x12&\n\x08\x64\x65\x63ision\x18\x01 \x01(\x0b\x32\x14.guardad.v1.Decision\x12\x10\n\x08replayed\x18\x02 \x01(\x08\x12\x10\n\x08\x64\x65graded\x18\x03 \x01(\x08\x12\x14\n\x0chard_allowed\x18\x04 \x01(\r\x12\x14\n\x0csoft_allowed\x18\x05 \x01(\r\x12!\n\x07\x65\x61rlier\x18\x06 \x03(\x0b\x32\x10.guardad.v1.Step\"h\n\rCommitRequest\x12\x0e\n\x06tenant\x18\x01 \x01(\t\x12\x12\n\nsession_id\x18\x02 \x01(\t\x12\x0b\n\x03seq\x18\x03 \x01(\x04\x12&\n\x08\x64\x65\x63ision\x18\x04 \x01(\x0b\x32\x14.guardad.v1.Decision\"\x10\n\x0e\x43ommitResponse\"2\n\x0cResetRequest\x12\x0e\n\x06tenant\x18\x01 \x01(\t\x12\x12\n\nsession_id\x18\x02 \x01(\t\"\x1e\n\rResetResponse\x12\r\n\x05reset\x18\x01 \x01(\x08\"6\n\x10GetWindowRequest\x12\x0e\n\x06tenant\x18\x01 \x01(\t\x12\x12\n\nsession_id\x18\x02 \x01(\t\"\x80\x01\n\x0bWindowEntry\x12\x0b\n\x03seq\x18\x01 \x01(\x04\x12\x11\n\ttimestamp\x18\x02 \x01(\x01\x12\t\n\x01z\x18\x03 \x03(\t\x12\x0e\n\x06\x61\x63tive\x18\x04 \x03(\t\x12\x0e\n\x06tracks\x18\x05 \x03(\t\x12&\n\x08\x64\x65\x63ision\x18\x06 \x01(\x0b\x32\x14.guardad.v1.Decision\"=\n\x11GetWindowResponse\x12(\n\x07\x65ntries\x18\x01 \x03(\x0b\x32\x17.guardad.v1.WindowEntry2\x96\x03\n\x05Logic\x12?\n\x06Update\x12\x19.guardad.v1.UpdateRequest\x1a\x1a.guardad.v1.UpdateResponse\x12<\n\x05Reset\x12\x18.guardad.v1.ResetRequest\x1a\x19.guardad.v1.ResetResponse\x12H\n\tGetWindow\x12\x1c.guardad.v1.GetWindowRequest\x1a\x1d.guardad.v1.GetWindowResponse\x12?\n\x06\x43ommit\x12\x19.guardad.v1.CommitRequest\x1a\x1a.guardad.v1.CommitResponse\x12\x41\n\x08Resubmit\x12\x19.guardad.v1.UpdateRequest\x1a\x1a.guardad.v1.UpdateResponse\x12@\n\x08GetRules\x12\x1b.guardad.v1.GetRulesRequest\x1a\x17.guardad.v1.RuleSetInfob\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x16guardad/v1/logic.proto\x12\nguardad.v1\x1a\x16guardad/v1/types.proto\"\'\n\x15GetTenantRulesRequest\x12\x0e\n\x06tenant\x18\x01 \x01(\t\"\x14\n\x12ReloadRulesRequest\"\xac\x01\n\x13ReloadRulesResponse\x12&\n\x05rules\x18\x01 \x01(\x0b\x32\x17.guardad.v1.RuleSetInfo\x12=\n\x07tenants\x18\x02 \x03(\x0b\x32,.guardad.v1.ReloadRulesResponse.TenantsEntry\x1a.\n\x0cTenantsEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\t:\x02\x38\x01\"]\n\rUpdateRequest\x12\x0e\n\x06tenant\x18\x01 \x01(\t\x12\x1e\n\x04step\x18\x02 \x01(\x0b\x32\x10.guardad.v1.Step\x12\x12\n\x05order\x18\x03 \x01(\rH\x00\x88\x01\x01\x42\x08\n\x06_order\"\xab\x01\n\x0eUpdateResponse\x12&\n\x08\x64\x65\x63ision\x18\x01 \x01(\x0b\x32\x14.guardad.v1.Decision\x12\x10\n\x08replayed\x18\x02 \x01(\x08\x12\x10\n\x08\x64\x65graded\x18\x03 \x01(\x08\x12\x14\n\x0chard_allowed\x18\x04 \x01(\r\x12\x14\n\x0csoft_allowed\x18\x05 \x01(\r\x12!\n\x07\x65\x61rlier\x18\x06 \x03(\x0b\x32\x10.guardad.v1.Step\"h\n\rCommitRequest\x12\x0e\n\x06tenant\x18\x01 \x01(\t\x12\x12\n\nsession_id\x18\x02 \x01(\t\x12\x0b\n\x03seq\x18\x03 \x01(\x04\x12&\n\x08\x64\x65\x63ision\x18\x04 \x01(\x0b\x32\x14.guardad.v1.Decision\"\x10\n\x0e\x43ommitResponse\"2\n\x0cResetRequest\x12\x0e\n\x06tenant\x18\x01 \x01(\t\x12\x12\n\nsession_id\x18\x02 \x01(\t\"\x1e\n\rResetResponse\x12\r\n\x05reset\x18\x01 \x01(\x08\"6\n\x10GetWindowRequest\x12\x0e\n\x06tenant\x18\x01 \x01(\t\x12\x12\n\nsession_id\x18\x02 \x01(\t\"\x80\x01\n\x0bWindowEntry\x12\x0b\n\x03seq\x18\x01 \x01(\x04\x12\x11\n\ttimestamp\x18\x02 \x01(\x01\x12\t\n\x01z\x18\x03 \x03(\t\x12\x0e\n\x06\x61\x63tive\x18\x04 \x03(\t\x12\x0e\n\x06tracks\x18\x05 \x03(\t\x12&\n\x08\x64\x65\x63ision\x18\x06 \x01(\x0b\x32\x14.guardad.v1.Decision\"=\n\x11GetWindowResponse\x12(\n\x07\x65ntries\x18\x01 \x03(\x0b\x32\x17.guardad.v1.WindowEntry2\xec\x03\n\x05Logic\x12?\n\x06Update\x12\x19.guardad.v1.UpdateRequest\x1a\x1a.guardad.v1.UpdateResponse\x12<\n\x05Reset\x12\x18.guardad.v1.ResetRequest\x1a\x19.guardad.v1.ResetResponse\x12H\n\tGetWindow\x12\x1c.guardad.v1.GetWindowRequest\x1a\x1d.guardad.v1.GetWindowResponse\x12?\n\x06\x43ommit\x12\x19.guardad.v1.CommitRequest\x1a\x1a.guardad.v1.CommitResponse\x12\x41\n\x08Resubmit\x12\x19.guardad.v1.UpdateRequest\x1a\x1a.guardad.v1.UpdateResponse\x12\x46\n\x08GetRules\x12!.guardad.v1.GetTenantRulesRequest\x1a\x17.guardad.v1.RuleSetInfo\x12N\n\x0bReloadRules\x12\x1e.guardad.v1.ReloadRulesRequest\x1a\x1f.guardad.v1.ReloadRulesResponseb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
 _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'guardad.v1.logic_pb2', _globals)
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
-  _globals['_UPDATEREQUEST']._serialized_start=62
-  _globals['_UPDATEREQUEST']._serialized_end=155
-  _globals['_UPDATERESPONSE']._serialized_start=158
-  _globals['_UPDATERESPONSE']._serialized_end=329
-  _globals['_COMMITREQUEST']._serialized_start=331
-  _globals['_COMMITREQUEST']._serialized_end=435
-  _globals['_COMMITRESPONSE']._serialized_start=437
-  _globals['_COMMITRESPONSE']._serialized_end=453
-  _globals['_RESETREQUEST']._serialized_start=455
-  _globals['_RESETREQUEST']._serialized_end=505
-  _globals['_RESETRESPONSE']._serialized_start=507
-  _globals['_RESETRESPONSE']._serialized_end=537
-  _globals['_GETWINDOWREQUEST']._serialized_start=539
-  _globals['_GETWINDOWREQUEST']._serialized_end=593
-  _globals['_WINDOWENTRY']._serialized_start=596
-  _globals['_WINDOWENTRY']._serialized_end=724
-  _globals['_GETWINDOWRESPONSE']._serialized_start=726
-  _globals['_GETWINDOWRESPONSE']._serialized_end=787
-  _globals['_LOGIC']._serialized_start=790
-  _globals['_LOGIC']._serialized_end=1196
+  _globals['_RELOADRULESRESPONSE_TENANTSENTRY']._loaded_options = None
+  _globals['_RELOADRULESRESPONSE_TENANTSENTRY']._serialized_options = b'8\001'
+  _globals['_GETTENANTRULESREQUEST']._serialized_start=62
+  _globals['_GETTENANTRULESREQUEST']._serialized_end=101
+  _globals['_RELOADRULESREQUEST']._serialized_start=103
+  _globals['_RELOADRULESREQUEST']._serialized_end=123
+  _globals['_RELOADRULESRESPONSE']._serialized_start=126
+  _globals['_RELOADRULESRESPONSE']._serialized_end=298
+  _globals['_RELOADRULESRESPONSE_TENANTSENTRY']._serialized_start=252
+  _globals['_RELOADRULESRESPONSE_TENANTSENTRY']._serialized_end=298
+  _globals['_UPDATEREQUEST']._serialized_start=300
+  _globals['_UPDATEREQUEST']._serialized_end=393
+  _globals['_UPDATERESPONSE']._serialized_start=396
+  _globals['_UPDATERESPONSE']._serialized_end=567
+  _globals['_COMMITREQUEST']._serialized_start=569
+  _globals['_COMMITREQUEST']._serialized_end=673
+  _globals['_COMMITRESPONSE']._serialized_start=675
+  _globals['_COMMITRESPONSE']._serialized_end=691
+  _globals['_RESETREQUEST']._serialized_start=693
+  _globals['_RESETREQUEST']._serialized_end=743
+  _globals['_RESETRESPONSE']._serialized_start=745
+  _globals['_RESETRESPONSE']._serialized_end=775
+  _globals['_GETWINDOWREQUEST']._serialized_start=777
+  _globals['_GETWINDOWREQUEST']._serialized_end=831
+  _globals['_WINDOWENTRY']._serialized_start=834
+  _globals['_WINDOWENTRY']._serialized_end=962
+  _globals['_GETWINDOWRESPONSE']._serialized_start=964
+  _globals['_GETWINDOWRESPONSE']._serialized_end=1025
+  _globals['_LOGIC']._serialized_start=1028
+  _globals['_LOGIC']._serialized_end=1520
 # @@protoc_insertion_point(module_scope)

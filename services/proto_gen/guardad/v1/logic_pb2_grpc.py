@@ -62,8 +62,13 @@ class LogicStub:
                 _registered_method=True)
         self.GetRules = channel.unary_unary(
                 '/guardad.v1.Logic/GetRules',
-                request_serializer=guardad_dot_v1_dot_types__pb2.GetRulesRequest.SerializeToString,
+                request_serializer=guardad_dot_v1_dot_logic__pb2.GetTenantRulesRequest.SerializeToString,
                 response_deserializer=guardad_dot_v1_dot_types__pb2.RuleSetInfo.FromString,
+                _registered_method=True)
+        self.ReloadRules = channel.unary_unary(
+                '/guardad.v1.Logic/ReloadRules',
+                request_serializer=guardad_dot_v1_dot_logic__pb2.ReloadRulesRequest.SerializeToString,
+                response_deserializer=guardad_dot_v1_dot_logic__pb2.ReloadRulesResponse.FromString,
                 _registered_method=True)
 
 
@@ -106,7 +111,16 @@ class LogicServicer:
         raise NotImplementedError('Method not implemented!')
 
     def GetRules(self, request, context):
-        """The rule set in force (reloaded on SIGHUP to the logic process).
+        """The rule set a tenant's steps are decided on: its own (GUARDAD_LOGIC_TENANT_RULES) or the default.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def ReloadRules(self, request, context):
+        """Read every rule file again and put them in force if all of them are valid (else INVALID_ARGUMENT with the
+        first file's RuleError, and the old rules stay); as SIGHUP to the logic process, which reloads all its
+        workers. Reaches the one logic process that takes the call.
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
@@ -142,8 +156,13 @@ def add_LogicServicer_to_server(servicer, server):
             ),
             'GetRules': grpc.unary_unary_rpc_method_handler(
                     servicer.GetRules,
-                    request_deserializer=guardad_dot_v1_dot_types__pb2.GetRulesRequest.FromString,
+                    request_deserializer=guardad_dot_v1_dot_logic__pb2.GetTenantRulesRequest.FromString,
                     response_serializer=guardad_dot_v1_dot_types__pb2.RuleSetInfo.SerializeToString,
+            ),
+            'ReloadRules': grpc.unary_unary_rpc_method_handler(
+                    servicer.ReloadRules,
+                    request_deserializer=guardad_dot_v1_dot_logic__pb2.ReloadRulesRequest.FromString,
+                    response_serializer=guardad_dot_v1_dot_logic__pb2.ReloadRulesResponse.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -306,8 +325,35 @@ class Logic:
             request,
             target,
             '/guardad.v1.Logic/GetRules',
-            guardad_dot_v1_dot_types__pb2.GetRulesRequest.SerializeToString,
+            guardad_dot_v1_dot_logic__pb2.GetTenantRulesRequest.SerializeToString,
             guardad_dot_v1_dot_types__pb2.RuleSetInfo.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def ReloadRules(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/guardad.v1.Logic/ReloadRules',
+            guardad_dot_v1_dot_logic__pb2.ReloadRulesRequest.SerializeToString,
+            guardad_dot_v1_dot_logic__pb2.ReloadRulesResponse.FromString,
             options,
             channel_credentials,
             insecure,

@@ -42,8 +42,13 @@ class LogicStub:
     """Replace the stored decision of a step (the gateway's revised one), so a retry returns it."""
     Resubmit: _grpc.UnaryUnaryMultiCallable[_logic_pb2.UpdateRequest, _logic_pb2.UpdateResponse]
     """Caller-side re-query: the caller's own revised action for a seq answered with a violation."""
-    GetRules: _grpc.UnaryUnaryMultiCallable[_types_pb2.GetRulesRequest, _types_pb2.RuleSetInfo]
-    """The rule set in force (reloaded on SIGHUP to the logic process)."""
+    GetRules: _grpc.UnaryUnaryMultiCallable[_logic_pb2.GetTenantRulesRequest, _types_pb2.RuleSetInfo]
+    """The rule set a tenant's steps are decided on: its own (GUARDAD_LOGIC_TENANT_RULES) or the default."""
+    ReloadRules: _grpc.UnaryUnaryMultiCallable[_logic_pb2.ReloadRulesRequest, _logic_pb2.ReloadRulesResponse]
+    """Read every rule file again and put them in force if all of them are valid (else INVALID_ARGUMENT with the
+    first file's RuleError, and the old rules stay); as SIGHUP to the logic process, which reloads all its
+    workers. Reaches the one logic process that takes the call.
+    """
 
 @_typing.type_check_only
 class LogicAsyncStub(LogicStub):
@@ -58,8 +63,13 @@ class LogicAsyncStub(LogicStub):
     """Replace the stored decision of a step (the gateway's revised one), so a retry returns it."""
     Resubmit: _aio.UnaryUnaryMultiCallable[_logic_pb2.UpdateRequest, _logic_pb2.UpdateResponse]  # type: ignore[assignment]
     """Caller-side re-query: the caller's own revised action for a seq answered with a violation."""
-    GetRules: _aio.UnaryUnaryMultiCallable[_types_pb2.GetRulesRequest, _types_pb2.RuleSetInfo]  # type: ignore[assignment]
-    """The rule set in force (reloaded on SIGHUP to the logic process)."""
+    GetRules: _aio.UnaryUnaryMultiCallable[_logic_pb2.GetTenantRulesRequest, _types_pb2.RuleSetInfo]  # type: ignore[assignment]
+    """The rule set a tenant's steps are decided on: its own (GUARDAD_LOGIC_TENANT_RULES) or the default."""
+    ReloadRules: _aio.UnaryUnaryMultiCallable[_logic_pb2.ReloadRulesRequest, _logic_pb2.ReloadRulesResponse]  # type: ignore[assignment]
+    """Read every rule file again and put them in force if all of them are valid (else INVALID_ARGUMENT with the
+    first file's RuleError, and the old rules stay); as SIGHUP to the logic process, which reloads all its
+    workers. Reaches the one logic process that takes the call.
+    """
 
 class LogicServicer(metaclass=_abc_1.ABCMeta):
     @_abc_1.abstractmethod
@@ -105,9 +115,20 @@ class LogicServicer(metaclass=_abc_1.ABCMeta):
     @_abc_1.abstractmethod
     def GetRules(
         self,
-        request: _types_pb2.GetRulesRequest,
+        request: _logic_pb2.GetTenantRulesRequest,
         context: _ServicerContext,
     ) -> _typing.Union[_types_pb2.RuleSetInfo, _abc.Awaitable[_types_pb2.RuleSetInfo]]:
-        """The rule set in force (reloaded on SIGHUP to the logic process)."""
+        """The rule set a tenant's steps are decided on: its own (GUARDAD_LOGIC_TENANT_RULES) or the default."""
+
+    @_abc_1.abstractmethod
+    def ReloadRules(
+        self,
+        request: _logic_pb2.ReloadRulesRequest,
+        context: _ServicerContext,
+    ) -> _typing.Union[_logic_pb2.ReloadRulesResponse, _abc.Awaitable[_logic_pb2.ReloadRulesResponse]]:
+        """Read every rule file again and put them in force if all of them are valid (else INVALID_ARGUMENT with the
+        first file's RuleError, and the old rules stay); as SIGHUP to the logic process, which reloads all its
+        workers. Reaches the one logic process that takes the call.
+        """
 
 def add_LogicServicer_to_server(servicer: LogicServicer, server: _typing.Union[_grpc.Server, _aio.Server]) -> None: ...
