@@ -22,7 +22,7 @@ $(STAMP): pyproject.toml
 
 # The logic's hot modules compiled with mypyc, in place (setup.py; without a C compiler they stay pure Python).
 NATIVE := build/native.stamp
-$(NATIVE): $(STAMP) setup.py services/logic/rss.py services/logic/features.py
+$(NATIVE): $(STAMP) setup.py services/logic/rss.py services/logic/features.py services/logic/mln.py
 	$(PY) setup.py -q build_ext --inplace --force
 	@mkdir -p build && touch $(NATIVE)
 

@@ -14,7 +14,7 @@ from typing import Any
 from setuptools import setup  # type: ignore[import-untyped]
 from setuptools.command.build_ext import build_ext  # type: ignore[import-untyped]
 
-COMPILED = ["services/logic/rss.py", "services/logic/features.py"]
+COMPILED = ["services/logic/rss.py", "services/logic/features.py", "services/logic/mln.py"]
 
 
 class OptionalBuildExt(build_ext):  # type: ignore[misc]

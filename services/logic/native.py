@@ -16,7 +16,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from types import ModuleType
 
-COMPILED_MODULES = ("services.logic.rss", "services.logic.features")
+COMPILED_MODULES = ("services.logic.rss", "services.logic.features", "services.logic.mln")
 
 
 def compiled_modules() -> dict[str, bool]:
