@@ -30,6 +30,7 @@ from opentelemetry.trace import (
     Status,
     StatusCode,
     TraceFlags,
+    TraceState,
 )
 from opentelemetry.util import types
 
@@ -48,8 +49,11 @@ class RecordedSpan(Span):
     __slots__ = (
         "_recorder",
         "name",
+        "trace_id",
+        "span_id",
+        "trace_state",
         "_context",
-        "parent",
+        "_parent",
         "kind",
         "attributes",
         "events",
@@ -62,15 +66,22 @@ class RecordedSpan(Span):
         self,
         recorder: SpanRecorder,
         name: str,
-        context: SpanContext,
-        parent: SpanContext | None,
+        trace_id: int,
+        span_id: int,
+        trace_state: TraceState | None,
+        parent: SpanContext | RecordedSpan | None,
         kind: SpanKind,
         attributes: Mapping[str, Any] | None,
     ) -> None:
         self._recorder = recorder
         self.name = name
-        self._context = context
-        self.parent = parent
+        # The ids as plain ints: the SpanContext (whose construction validates them) is built only when asked
+        # for, which a leaf span (no child, no export) never is.
+        self.trace_id = trace_id
+        self.span_id = span_id
+        self.trace_state = trace_state
+        self._context: SpanContext | None = None
+        self._parent = parent
         self.kind = kind
         self.attributes: dict[str, Any] = dict(attributes) if attributes else {}
         self.events: list[tuple[str, Mapping[str, Any] | None, int]] | None = None  # made on the first
@@ -79,7 +90,18 @@ class RecordedSpan(Span):
         self.end_time: int | None = None
 
     def get_span_context(self) -> SpanContext:
-        return self._context
+        context = self._context
+        if context is None:
+            context = self._context = SpanContext(
+                self.trace_id, self.span_id, False, _SAMPLED, self.trace_state
+            )
+        return context
+
+    @property
+    def parent(self) -> SpanContext | None:
+        """The parent's span context (a local span's, or a caller's), None for a trace's root."""
+        parent = self._parent
+        return parent.get_span_context() if isinstance(parent, RecordedSpan) else parent
 
     def set_attributes(self, attributes: Mapping[str, types.AnyValue]) -> None:
         if self.end_time is None:
@@ -182,8 +204,27 @@ class SpanRecorder:
         span_id = random.getrandbits(64) or 1
         if not sampled:
             return NonRecordingSpan(SpanContext(trace_id, span_id, False, _NOT_SAMPLED, trace_state))
-        context = SpanContext(trace_id, span_id, False, _SAMPLED, trace_state)
-        return RecordedSpan(self, name, context, parent, kind, attributes)
+        return RecordedSpan(self, name, trace_id, span_id, trace_state, parent, kind, attributes)
+
+    def start_child(
+        self,
+        name: str,
+        parent: RecordedSpan,
+        kind: SpanKind = SpanKind.INTERNAL,
+        attributes: Mapping[str, Any] | None = None,
+    ) -> RecordedSpan:
+        """A child of a span this recorder is recording: the same trace, sampled as its parent is (what
+        :meth:`start_span` decides from the parent's context, without building it)."""
+        return RecordedSpan(
+            self,
+            name,
+            parent.trace_id,
+            random.getrandbits(64) or 1,
+            parent.trace_state,
+            parent,
+            kind,
+            attributes,
+        )
 
     def finished(self, span: RecordedSpan) -> None:
         processor = self.processor

@@ -44,7 +44,7 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from services.core.grpc_errors import MethodInterceptor
-from services.core.span_recorder import SpanRecorder
+from services.core.span_recorder import RecordedSpan, SpanRecorder
 
 if TYPE_CHECKING:
     from opentelemetry.sdk.trace import SpanProcessor
@@ -161,9 +161,16 @@ class _Current:
 
     def __enter__(self) -> Span:
         parent = self._parent
-        span = self._recorder.start_span(
-            self._name, None if parent is None else parent.get_span_context(), self._kind, self._attributes
-        )
+        span: Span
+        if isinstance(parent, RecordedSpan):  # a span of this process: its trace, sampled
+            span = self._recorder.start_child(self._name, parent, self._kind, self._attributes)
+        else:
+            span = self._recorder.start_span(
+                self._name,
+                None if parent is None else parent.get_span_context(),
+                self._kind,
+                self._attributes,
+            )
         self._span = span
         self._token = _CURRENT.set(span)
         return span
