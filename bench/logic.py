@@ -5,7 +5,9 @@ the step's JSON into the domain model (which every transport pays anyway).
 
 ``python -m bench.logic compare --baseline PATH`` times this checkout (compiled, and its pure-Python source)
 against another checkout of the code (e.g. a worktree of main), interleaved process by process on the same steps
-(``bench/logic_worker.py``), and writes ``logic_compare.md`` / ``.json``.
+(``bench/logic_worker.py``), and writes ``logic_compare.md`` / ``.json`` (``--name`` another file name);
+``--baseline-rev REV`` checks a revision of this repository out for it instead (e.g. ``1bbf4a7^``, the logic
+before issue #13's physics: ``logic_vs_issue13``).
 """
 
 from __future__ import annotations

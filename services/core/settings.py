@@ -8,6 +8,23 @@ from pydantic import Field, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
+def comma_pairs(value: str, setting: str, form: str, *, show_entry: bool = True) -> list[tuple[str, str]]:
+    """The ``left=right`` entries of a comma-separated setting (``form`` names the two sides, e.g.
+    ``'key=tenant'``), stripped, in order. An entry without both sides raises ValueError naming the setting and
+    the form, and quoting the entry only with ``show_entry`` (never for one that holds a secret)."""
+    pairs = []
+    for entry in filter(None, (part.strip() for part in value.split(","))):
+        left, sep, right = entry.partition("=")
+        left, right = left.strip(), right.strip()
+        if not sep or not left or not right:
+            raise ValueError(
+                f"{setting} entries are {form!r}, comma-separated"
+                + (f"; got {entry!r}" if show_entry else "")
+            )
+        pairs.append((left, right))
+    return pairs
+
+
 class ServerSettings(BaseSettings):
     """Network and process settings of a GuardAD server process. Environment prefix ``GUARDAD_``."""
 

@@ -8,6 +8,7 @@ from collections.abc import Iterable
 from pathlib import Path
 
 from services.core.errors import Forbidden, InvalidInput, Unauthenticated
+from services.core.settings import comma_pairs
 from services.gateway.settings import GatewaySettings
 
 DEFAULT_TENANT = "default"
@@ -31,12 +32,12 @@ class ApiKeyAuth:
 
     @classmethod
     def from_settings(cls, settings: GatewaySettings) -> ApiKeyAuth:
-        keys: dict[str, str] = {}
-        for pair in filter(None, (p.strip() for p in settings.api_keys.split(","))):
-            key, sep, tenant = pair.partition("=")
-            if not sep or not key.strip() or not tenant.strip():
-                raise InvalidInput("GUARDAD_GATEWAY_API_KEYS entries are 'key=tenant'")
-            keys[key.strip()] = tenant.strip()
+        try:  # an entry is not quoted: it holds a key
+            keys = dict(
+                comma_pairs(settings.api_keys, "GUARDAD_GATEWAY_API_KEYS", "key=tenant", show_entry=False)
+            )
+        except ValueError as exc:
+            raise InvalidInput(str(exc)) from None
         if settings.api_keys_file is not None:
             keys.update(_read_keys_file(settings.api_keys_file))
         if not keys and not settings.auth_disabled:

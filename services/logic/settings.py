@@ -9,6 +9,7 @@ from typing import Annotated, Literal
 from pydantic import Field, SecretStr, ValidationInfo, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
+from services.core.settings import comma_pairs
 from services.logic.store.topology import RedisMode, RedisTopology
 
 DEFAULT_RULES = Path(__file__).parent / "rulesets" / "default.mln"
@@ -284,15 +285,7 @@ class LogicSettings(BaseSettings):
             return tuple(value.items())
         if not isinstance(value, str):
             return value
-        pairs = []
-        for entry in filter(None, (part.strip() for part in value.split(","))):
-            tenant, sep, path = entry.partition("=")
-            if not sep or not tenant.strip() or not path.strip():
-                raise ValueError(
-                    f"GUARDAD_LOGIC_TENANT_RULES entries are 'tenant=path', comma-separated; got {entry!r}"
-                )
-            pairs.append((tenant.strip(), path.strip()))
-        return tuple(pairs)
+        return tuple(comma_pairs(value, "GUARDAD_LOGIC_TENANT_RULES", "tenant=path"))
 
     @field_validator("tenant_rules")
     @classmethod
