@@ -422,6 +422,7 @@ class SafetyLogic:
                 self.thresholds,
                 committed=bool(step.ego.in_junction)
                 and (step.ego.speed or 0.0) >= self.settings.ego_stopped_mps,
+                route=step.ego.path is not None,
             )
         masks = {o.track: self.mln.literal_mask(o) for o in entities}
         if len(masks) != len(entities):

@@ -69,6 +69,10 @@ _VRU: Final = frozenset(
 #   speed / BRAKE_DECEL + BRAKE_LEAD_S, capped at PATH_HORIZON_S: a slow ego may still creep up to a crossing
 #   and wait before it. Only for entities ahead of the ego (x > 0).
 # - soon: time to collision (range / closing speed) within twice the TTC threshold.
+_ROUTE_REACH_LANES: Final = 2.5
+"""Lane widths from the ego's route (``ego.path``) beyond which a vehicle is not in a lane beside the ego's: it
+is judged where its course takes it (crossing traffic), not by RSS's lateral distance, which is made for cars
+moving along neighbouring lanes."""
 PATH_HORIZON_S: Final = 4.0
 """How far ahead in time conflicts are looked for."""
 PATH_STEP_S: Final = 0.25
@@ -366,7 +370,13 @@ def observe_with_motion(
             # distances with its lateral motion (see with_physics); its course crossing the corridor is a
             # conflict only when it moves at more than the lane-following angle to the path (crossing traffic).
             along = tx * gx + ty * gy
-            crossing = entity.cls not in VEHICLE_CLASSES or abs(vd) > t.lane_following_tan * abs(along)
+            # Farther from the route than a neighbouring lane, a vehicle is not following a lane beside the ego
+            # whatever its angle to the path there (a car across a roundabout's island, on the ring's far side).
+            crossing = (
+                entity.cls not in VEHICLE_CLASSES
+                or abs(vd) > t.lane_following_tan * abs(along)
+                or (path is not None and abs(d) > _ROUTE_REACH_LANES * 2.0 * t.lane_half_width)
+            )
             if (
                 x > 0.0
                 and crossing
@@ -448,6 +458,7 @@ def with_physics(
     physics: Physics,
     t: CueThresholds,
     committed: bool = False,
+    route: bool = False,
 ) -> tuple[list[Observed], PhysicsExplainer | None]:
     """The step's entities with their physics cues: RSS-unsafe now, each longitudinal action unsafe over the
     horizon, lane changes towards them unsafe, short headway; and what explains them. A predicted conflict (a
@@ -455,7 +466,8 @@ def with_physics(
     at its speed along the path.
     ``previous_cues`` (the tracks' cues at the previous step) set the hysteresis. ``committed``: the ego is
     moving inside a junction, where it clears the conflict zone rather than brake in it, so predicted conflict
-    points do not count (what is in its corridor still does)."""
+    points do not count (what is in its corridor still does). ``route``: the step carries the ego's route
+    (``ego.path``); a vehicle farther from it than _ROUTE_REACH_LANES is judged as crossing traffic."""
     if ego_speed is None or not any(m is not None for m in motions):
         return observed, None
     p = physics.params
@@ -467,6 +479,7 @@ def with_physics(
     lane_width = 2.0 * t.lane_half_width
     # Per-step constants of the lane-change test below (the same values as written out per entity).
     own_lane_edge, lane_change_reach = 0.5 * lane_width, 2.5 * lane_width
+    route_reach = _ROUTE_REACH_LANES * lane_width if route else math.inf
     out = list(observed)
     verdicts: dict[
         str, tuple[rss.LongitudinalVerdict | None, tuple[float, float] | None, tuple[float, float] | None]
@@ -489,7 +502,11 @@ def with_physics(
             else _NO_MARGINS
         )
         bits = 0
-        lead = rss.longitudinal_check(kin, m, body, ego_body, p, margins) if m.s > 0.0 else None
+        lead = (
+            rss.longitudinal_check(kin, m, body, ego_body, p, margins, False, abs(m.d) > route_reach)
+            if m.s > 0.0
+            else None
+        )
         own_motion = True  # the verdict rests on the entity's own motion, not on a predicted conflict point
         if not committed and o.cues & _CONFLICT and (o.cls in _VRU or not o.cues & _IN_PATH):
             # On its predicted course it will be in the ego's corridor: judged there, with its speed along it.

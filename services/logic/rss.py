@@ -276,6 +276,7 @@ def longitudinal_check(
     p: RssParameters,
     release_margins_m: tuple[float, float, float, float] = _NO_MARGINS,
     lateral_always: bool = False,
+    crossing: bool = False,
 ) -> LongitudinalVerdict | None:
     """The RSS check of an entity ahead (``rel.s`` > 0) for each longitudinal action over the horizon, or None
     when the entity is not ahead, or at no time of the horizon laterally too close to matter.
@@ -286,7 +287,9 @@ def longitudinal_check(
     horizon (it restores the safe distance, as RSS's proper response does). ``release_margins_m`` raise the
     minimum per action (hysteresis: an action found unsafe at the previous step stays unsafe until the gap
     clears the minimum by this much). ``lateral_always`` skips the lateral test (an obstacle known to be on
-    the ego's path, such as a predicted conflict point)."""
+    the ego's path, such as a predicted conflict point). ``crossing``: the entity is known not to follow a lane
+    beside the ego's (it is farther from the ego's route than a neighbouring lane), so it is judged as crossing
+    traffic whatever its angle to the path: only its predicted place counts, not RSS's lateral distance."""
     s0, d0, vs, vd = rel.s, rel.d, rel.vs, rel.vd
     if s0 <= 0.0:
         return None
@@ -299,7 +302,7 @@ def longitudinal_check(
     # Definition 2 is for cars driving towards each other along a lane; traffic crossing the path (moving at
     # more than the lane-following angle to it) is a place the ego must be able to stop short of, whatever it
     # does along the path: Definition 1 with a front car that stops at once.
-    parallel = lateral_always or abs(vd) <= p.lane_following_tan * abs(vs)
+    parallel = lateral_always or (not crossing and abs(vd) <= p.lane_following_tan * abs(vs))
     oncoming = vs < 0.0 and parallel
     front = 0.0 if vs < 0.0 else vs * vs / (2.0 * p.brake_max)
     hold = p.accelerate_hold_s

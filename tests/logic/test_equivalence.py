@@ -5,9 +5,11 @@ no velocities, a curved path, a junction, a horizon, boxes only, no ego speed), 
 decided with, and what the logic decided before its hot path was compiled and reworked (written by
 ``python -m bench.logic_equivalence fixture``; the full harness in bench/logic_equivalence.py runs tens of
 thousands of steps). Both builds are held to it: the modules as imported here (compiled where the extension is
-built) and their pure-Python source, in a process of its own. Re-recorded once since, on purpose: the tracker's
+built) and their pure-Python source, in a process of its own. Re-recorded twice since, on purpose: the tracker's
 "unknown speed" hypothesis (ninth session) changed one step of each positions-only ("-novel") session, its tracks
-or marginals only; no action and no violated constraint changed.
+or marginals only; a vehicle farther from the ego's route than a neighbouring lane judged as crossing traffic
+(eleventh session) changed the cues of four steps of sessions with a route, one 'because' text, one step's
+support and the last bit of one marginal. Neither changed an action or a violated constraint.
 """
 
 from __future__ import annotations

@@ -110,3 +110,32 @@ def test_the_approach_light_no_longer_holds_inside_the_junction() -> None:
     # The light drops out of view: before the stop line it still holds (occlusion); past it, it does not.
     assert "stop_for_red" in _violated(_step(2, 5.0, []), [red.record])
     assert "stop_for_red" not in _violated(_step(2, 5.0, [], in_junction=True), [red.record])
+
+
+# A car on a roundabout's far side: 31 m left of the ego's route, coming back along it at 14 m/s and towards it
+# at 12.5 m/s (44 degrees to the route: "lane-following" by the angle alone); the ego at 14.6 m/s.
+FAR_SIDE = {"id": "far", "class": "car", "position": [13.0, 31.0], "velocity": [-28.6, -12.5]}
+STRAIGHT_ROUTE = [[0.0, 0.0], [60.0, 0.0]]
+
+
+def test_a_vehicle_farther_from_the_route_than_a_neighbouring_lane_is_judged_where_its_course_goes() -> None:
+    """RSS's lateral distance is made for cars moving along neighbouring lanes: at 12.5 m/s towards the ego it
+    asks for over 100 m, and without a route the straight line ahead is all the guard knows, so it brakes. With
+    the route, the car is two lane widths and more away from it: crossing traffic, judged where its course takes
+    it (behind the ego by the time it gets there), so nothing is in the way."""
+    cues = {"unsafe_keep", "unsafe_decelerate"}
+    assert cues <= _cues(_step(1, 14.6, [FAR_SIDE]), 0)
+    assert not cues & _cues(_step(1, 14.6, [FAR_SIDE], path=STRAIGHT_ROUTE), 0)
+    assert not _violated(_step(1, 14.6, [FAR_SIDE], path=STRAIGHT_ROUTE))
+    # Its course is still watched: the same car farther ahead reaches the route where the ego will be then.
+    ahead = {**FAR_SIDE, "position": [70.0, 31.0]}
+    assert "conflict" in _cues(_step(1, 14.6, [ahead], path=STRAIGHT_ROUTE), 0)
+
+
+def test_a_vehicle_in_the_lane_beside_the_route_keeps_rss_lateral_distance() -> None:
+    """Within a neighbouring lane of the route nothing changes: a car 4 m to the left drifting towards the ego
+    at 1 m/s is judged by the RSS distances, with a route as without one."""
+    beside = {"id": "b", "class": "car", "position": [12.0, 4.0], "velocity": [-3.0, -1.0]}
+    without = _cues(_step(1, 14.6, [beside]), 0)
+    assert "unsafe_accelerate" in without
+    assert _cues(_step(1, 14.6, [beside], path=STRAIGHT_ROUTE), 0) == without

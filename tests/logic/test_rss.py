@@ -214,3 +214,17 @@ def test_a_lane_change_escapes_a_lead_it_clears_sideways_in_time() -> None:
     # Oncoming or crossing traffic is no lane to leave.
     assert not _escape(60.0, -10.0)
     assert not _escape(29.0, 5.0, vd=-8.0)
+
+
+def test_a_vehicle_known_not_to_follow_a_lane_beside_the_ego_is_judged_where_it_goes() -> None:
+    """``crossing``: 30 m to the side, coming towards the ego's line at 12 m/s while moving back along it at
+    14 m/s (40 degrees: lane-following by the angle). As lane-following traffic its RSS lateral distance
+    (μ + the lateral terms at 0.8 m/s² of lateral braking: over 90 m) covers the ego; as crossing traffic only
+    where it will be counts, and within the horizon it stays 18 m and more away."""
+    p = P
+    kin = rss.ego_kinematics(14.6, 1.0, p)
+    rel = rss.Relative(12.0, 30.0, -14.0, -12.0)
+    assert rss.lateral(12.0, 0.0, p) > 90.0
+    verdict = rss.longitudinal_check(kin, rel, CAR, CAR, p)
+    assert verdict is not None and verdict.unsafe[1]
+    assert rss.longitudinal_check(kin, rel, CAR, CAR, p, crossing=True) is None
