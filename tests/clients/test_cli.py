@@ -98,7 +98,7 @@ async def test_rules_check_validates_offline_with_the_servers_errors(tmp_path: P
     rc, out, _ = await _run("rules", "check", str(DEFAULT_RULES))
     version = hashlib.sha256(DEFAULT_RULES.read_bytes()).hexdigest()[:16]
     assert rc == 0 and out.strip() == (
-        f"{DEFAULT_RULES}: ok, rules_version {version}: 20 constraints (15 hard), 50 formulas"
+        f"{DEFAULT_RULES}: ok, rules_version {version}: 20 constraints (15 hard), 49 formulas"
     )
     rc, out, _ = await _run("rules", "check", "--json", str(DEFAULT_RULES))
     listed = SafetyLogic.from_settings(LogicSettings()).describe()
