@@ -69,10 +69,11 @@ _VRU: Final = frozenset(
 #   speed / BRAKE_DECEL + BRAKE_LEAD_S, capped at PATH_HORIZON_S: a slow ego may still creep up to a crossing
 #   and wait before it. Only for entities ahead of the ego (x > 0).
 # - soon: time to collision (range / closing speed) within twice the TTC threshold.
-_ROUTE_REACH_LANES: Final = 2.5
-"""Lane widths from the ego's route (``ego.path``) beyond which a vehicle is not in a lane beside the ego's: it
-is judged where its course takes it (crossing traffic), not by RSS's lateral distance, which is made for cars
-moving along neighbouring lanes."""
+_NEIGHBOUR_REACH_LANES: Final = 2.5
+"""Lane widths from the ego's line (its route with ``ego.path``) within which a vehicle may be in a lane beside
+the ego's: the reach of the lane-change check, and with a route the bound beyond which a vehicle is judged where
+its course takes it (crossing traffic), not by RSS's lateral distance, which is made for cars moving along
+neighbouring lanes (CueThresholds.neighbour_reach)."""
 PATH_HORIZON_S: Final = 4.0
 """How far ahead in time conflicts are looked for."""
 PATH_STEP_S: Final = 0.25
@@ -161,6 +162,7 @@ class CueThresholds:
     # still meet the ego (a conflict). The lane's half width, or where the two bodies would touch if that is
     # wider: a car 1.9 m off a 3.5 m lane's centre line is not beside a 2 m wide ego, it hits it.
     conflict_half_width: tuple[float, ...]
+    neighbour_reach: float  # _NEIGHBOUR_REACH_LANES lane widths (m)
 
     @staticmethod
     def from_settings(s: LogicSettings) -> CueThresholds:
@@ -185,6 +187,7 @@ class CueThresholds:
             s.ego_fast_mps,
             math.tan(math.radians(s.lane_following_max_angle_deg)),
             reach,
+            _NEIGHBOUR_REACH_LANES * (2.0 * s.lane_half_width_m),
         )
 
 
@@ -375,7 +378,7 @@ def observe_with_motion(
             crossing = (
                 entity.cls not in VEHICLE_CLASSES
                 or abs(vd) > t.lane_following_tan * abs(along)
-                or (path is not None and abs(d) > _ROUTE_REACH_LANES * 2.0 * t.lane_half_width)
+                or (path is not None and abs(d) > t.neighbour_reach)
             )
             if (
                 x > 0.0
@@ -467,7 +470,7 @@ def with_physics(
     ``previous_cues`` (the tracks' cues at the previous step) set the hysteresis. ``committed``: the ego is
     moving inside a junction, where it clears the conflict zone rather than brake in it, so predicted conflict
     points do not count (what is in its corridor still does). ``route``: the step carries the ego's route
-    (``ego.path``); a vehicle farther from it than _ROUTE_REACH_LANES is judged as crossing traffic."""
+    (``ego.path``); a vehicle farther from it than ``t.neighbour_reach`` is judged as crossing traffic."""
     if ego_speed is None or not any(m is not None for m in motions):
         return observed, None
     p = physics.params
@@ -478,8 +481,8 @@ def with_physics(
     release = physics.release_margin_m + physics.release_margin_s * ego_speed
     lane_width = 2.0 * t.lane_half_width
     # Per-step constants of the lane-change test below (the same values as written out per entity).
-    own_lane_edge, lane_change_reach = 0.5 * lane_width, 2.5 * lane_width
-    route_reach = _ROUTE_REACH_LANES * lane_width if route else math.inf
+    own_lane_edge, lane_change_reach = 0.5 * lane_width, t.neighbour_reach
+    route_reach = t.neighbour_reach if route else math.inf
     out = list(observed)
     verdicts: dict[
         str, tuple[rss.LongitudinalVerdict | None, tuple[float, float] | None, tuple[float, float] | None]
