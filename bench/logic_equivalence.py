@@ -359,15 +359,17 @@ def record(sessions_path: Path, out: Path, rules_path: Path) -> int:
     return count
 
 
-def first_difference(old: Any, new: Any, where: str = "") -> str | None:
-    """Where two records first differ (a path into them), or None when they are identical."""
+def first_difference(old: Any, new: Any, where: str = "", *, ulps: int = 0) -> str | None:
+    """Where two records first differ (a path into them), or None when they are identical. ``ulps``: floats
+    (and floats written as ``float.hex``) within this many units in the last place count as equal (0: bit for
+    bit)."""
     if type(old) is not type(new):
         return f"{where}: {old!r} != {new!r}"
     if isinstance(old, dict):
         if old.keys() != new.keys():
             return f"{where}: keys {sorted(old)} != {sorted(new)}"
         for k in old:
-            d = first_difference(old[k], new[k], f"{where}.{k}")
+            d = first_difference(old[k], new[k], f"{where}.{k}", ulps=ulps)
             if d is not None:
                 return d
         return None
@@ -375,11 +377,24 @@ def first_difference(old: Any, new: Any, where: str = "") -> str | None:
         if len(old) != len(new):
             return f"{where}: {len(old)} items != {len(new)}"
         for i, (a, b) in enumerate(zip(old, new, strict=True)):
-            d = first_difference(a, b, f"{where}[{i}]")
+            d = first_difference(a, b, f"{where}[{i}]", ulps=ulps)
             if d is not None:
                 return d
         return None
-    return None if old == new else f"{where}: {old!r} != {new!r}"
+    if old == new or (ulps and _within_ulps(old, new, ulps)):
+        return None
+    return f"{where}: {old!r} != {new!r}"
+
+
+def _within_ulps(old: Any, new: Any, ulps: int) -> bool:
+    """Whether two floats, or two floats written as ``float.hex``, are within ``ulps`` units in the last place."""
+    if isinstance(old, str):
+        if not (old.lstrip("-").startswith("0x") and new.lstrip("-").startswith("0x")):
+            return False
+        old, new = float.fromhex(old), float.fromhex(new)
+    if not isinstance(old, float):
+        return False
+    return abs(old - new) <= ulps * math.ulp(max(abs(old), abs(new)))
 
 
 def _compact(run: dict[str, Any]) -> dict[str, Any]:

@@ -289,7 +289,9 @@ def longitudinal_check(
     clears the minimum by this much). ``lateral_always`` skips the lateral test (an obstacle known to be on
     the ego's path, such as a predicted conflict point). ``crossing``: the entity is known not to follow a lane
     beside the ego's (it is farther from the ego's route than a neighbouring lane), so it is judged as crossing
-    traffic whatever its angle to the path: only its predicted place counts, not RSS's lateral distance."""
+    traffic whatever its angle to the path: only its predicted place counts, not RSS's lateral distance.
+    A sampled time at which the ego would be wholly past the entity (all of it behind the ego's rear) does not
+    count for that action: it is no front car then (a car crossing behind the ego is the rear car of RSS)."""
     s0, d0, vs, vd = rel.s, rel.d, rel.vs, rel.vd
     if s0 <= 0.0:
         return None
@@ -354,6 +356,7 @@ def longitudinal_check(
     else:
         rears, rear_now, same = kin.rear_same, kin.rear_same_now, True
     gap_now = s0 - clearance
+    passed = -2.0 * clearance  # a gap below this: the entity is wholly behind the ego's rear
     if same:
         min_now = rear_now - front
         if min_now < 0.0:
@@ -384,6 +387,8 @@ def longitudinal_check(
         crit = (gap_now, min_now + margin) if unsafe_now else (math.inf, 0.0)
         for k in inner:
             gap = ahead[k] - dist[k] - clearance
+            if gap < passed:
+                continue  # the ego is past it by then (wholly ahead of it): not a front car to stop short of
             if same:
                 need = rear[k] - front
                 need = (0.0 if need < 0.0 else need) + min_gap + margin
@@ -395,8 +400,8 @@ def longitudinal_check(
                 if not unsafe_now:
                     crit = (gap, need)
         end_deficit = 0.0
-        if close_end or unsafe_now:
-            gap = ahead[last] - dist[last] - clearance
+        gap = ahead[last] - dist[last] - clearance
+        if (close_end or unsafe_now) and gap >= passed:
             if same:
                 need = rear[last] - front
                 need = (0.0 if need < 0.0 else need) + min_gap + margin

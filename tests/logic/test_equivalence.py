@@ -1,4 +1,6 @@
-"""The logic decides exactly as recorded: every marginal bit for bit, every cue, constraint and 'because' text.
+"""The logic decides exactly as recorded: every cue, constraint and 'because' text, every marginal to within a
+few units in the last place (``MARGINAL_ULPS``: numpy's ``exp`` takes a SIMD path of the CPU's kind, AVX-512 or
+AVX2, and the two differ in the last bit now and then; on one machine the marginals are bit for bit).
 
 ``tests/logic/fixtures/equivalence.json`` holds steps of highway-env sessions and of hand-made variants (no ids,
 no velocities, a curved path, a junction, a horizon, boxes only, no ego speed), the rules and settings they were
@@ -15,6 +17,7 @@ support and the last bit of one marginal. Neither changed an action or a violate
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -46,11 +49,15 @@ def fixture() -> dict[str, Any]:
     return data
 
 
+MARGINAL_ULPS = 4
+"""How far (units in the last place) a recorded float may be from the one computed here, on another CPU."""
+
+
 def _differences(expected: list[dict[str, Any]], got: list[dict[str, Any]]) -> list[str]:
     assert len(got) == len(expected)
     out = []
     for e, g in zip(expected, got, strict=True):
-        d = first_difference(e, g, f"{e['session']}/{e['config']}/seq {e['seq']}")
+        d = first_difference(e, g, f"{e['session']}/{e['config']}/seq {e['seq']}", ulps=MARGINAL_ULPS)
         if d is not None:
             out.append(d)
     return out
@@ -89,15 +96,25 @@ def test_the_pure_python_source_decides_as_recorded(fixture: dict[str, Any]) -> 
     result = json.loads(done.stdout)
     assert not any(result["compiled"].values())
     assert _differences(fixture["expected"], result["got"]) == []
+    # On one machine the two builds agree bit for bit.
+    compiled = flat(
+        record_sessions(fixture["sessions"], fixture["rules"], "equivalence.mln", fixture["settings"])
+    )
+    assert first_difference(compiled, result["got"]) is None
 
 
 def test_a_changed_result_is_caught(fixture: dict[str, Any]) -> None:
-    """The comparison is bit for bit: one ulp in one marginal is a difference."""
+    """A marginal off by more than the tolerance is a difference; compared bit for bit, one ulp is."""
     got = flat(
         record_sessions(fixture["sessions"][:1], fixture["rules"], "equivalence.mln", fixture["settings"])
     )
     expected = [e for e in fixture["expected"] if e["session"] == fixture["sessions"][0]["name"]]
     assert _differences(expected, got) == []
     marginal = float.fromhex(got[0]["marginals"][0])
-    got[0]["marginals"][0] = float.hex(float.__add__(marginal, marginal * 2.0**-52 or 5e-324))
+    one_ulp = [dict(g) for g in got]
+    one_ulp[0] = {**got[0], "marginals": [float.hex(marginal + math.ulp(marginal)), *got[0]["marginals"][1:]]}
+    assert _differences(expected, one_ulp) == []
+    assert first_difference(got, one_ulp) is not None
+    beyond = float.hex(marginal + (MARGINAL_ULPS + 1) * math.ulp(marginal))
+    got[0]["marginals"][0] = beyond
     assert len(_differences(expected, got)) == 1

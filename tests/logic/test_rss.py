@@ -192,6 +192,21 @@ def test_crossing_traffic_on_its_way_out_of_the_corridor_is_out_of_the_way() -> 
     assert rss.leaves_corridor(kin, 1.0, -1.0, 1.0, 8.0, 2.3625, P) is False
 
 
+def test_crossing_traffic_that_reaches_the_corridor_behind_the_ego_is_no_front_car() -> None:
+    kin = rss.ego_kinematics(14.0, 1.0, P)
+    # 12 m to the left, crossing towards the ego's line at 12 m/s: in the corridor (|d| < 2.3625 m) from 0.80 s
+    # on, the sample at 1.0 s. Its centre 2 m ahead of the ego's, it is then 2 - 14 - 5 = -17 m "ahead" keeping
+    # on (-16.25 m stopping): wholly behind the ego's rear (a gap below -2 * 5 m). It crosses behind the ego.
+    behind = rss.longitudinal_check(kin, rss.Relative(2.0, 12.0, 0.0, -12.0), CAR, CAR, P, crossing=True)
+    assert behind is not None and not any(behind.unsafe)
+    # 12 m ahead instead, it reaches the corridor where the ego's body is then (12 - 14 - 5 = -7 m: overlapping):
+    # keeping on is unsafe, as it is where it would still be ahead.
+    beside = rss.longitudinal_check(kin, rss.Relative(12.0, 12.0, 0.0, -12.0), CAR, CAR, P, crossing=True)
+    assert beside is not None and beside.unsafe[1]
+    ahead = rss.longitudinal_check(kin, rss.Relative(40.0, 12.0, 0.0, -12.0), CAR, CAR, P, crossing=True)
+    assert ahead is not None and ahead.unsafe[1]
+
+
 def _escape(gap: float, v_lead: float, *, d: float = 0.0, vd: float = 0.0, side: int = 1) -> bool:
     kin = rss.ego_kinematics(30.0, 1.0, P)
     return rss.lane_change_escape(kin, rss.Relative(gap + 5.0, d, v_lead, vd), CAR, CAR, side, 4.0, P)
