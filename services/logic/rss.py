@@ -290,8 +290,9 @@ def longitudinal_check(
     the ego's path, such as a predicted conflict point). ``crossing``: the entity is known not to follow a lane
     beside the ego's (it is farther from the ego's route than a neighbouring lane), so it is judged as crossing
     traffic whatever its angle to the path: only its predicted place counts, not RSS's lateral distance.
-    A sampled time at which the ego would be wholly past the entity (all of it behind the ego's rear) does not
-    count for that action: it is no front car then (a car crossing behind the ego is the rear car of RSS)."""
+    Where the ego under an action is wholly past the entity (all of it behind the ego's rear) by the time the
+    entity comes laterally close, a sampled time at which it is still wholly past does not count for that
+    action: the entity is no front car then (a car crossing behind the ego is the rear car of RSS)."""
     s0, d0, vs, vd = rel.s, rel.d, rel.vs, rel.vd
     if s0 <= 0.0:
         return None
@@ -328,6 +329,10 @@ def longitudinal_check(
         widest = m3
     if s0 - clearance - (0.0 if closing < 0.0 else closing) > need + min_gap + widest:
         return None
+    # When the entity comes laterally close (0: it is now; a conflict point always is). Only an ego already
+    # wholly past it by then has passed it clear of its corridor; one that drew past it while it was close (or
+    # between two sampled times) has not.
+    enters = 0.0
     if lateral_always:
         # A conflict point is in the way while the entity crosses it, not after: no room to hold a speed is
         # asked for (the entity is gone by then).
@@ -347,6 +352,8 @@ def longitudinal_check(
         close_now = abs(d0) < limit
         if close_now and not parallel and leaves_corridor(kin, s0 - clearance, vs, d0, vd, limit, p):
             return None  # crossing traffic on its way out of the corridor before the ego could get there
+        if not close_now and abs(vd) > 1e-9:
+            enters = (abs(d0) - limit) / abs(vd)  # (moving away, it is never close: no sampled time counts)
         close = []
         for t in times:
             close.append(abs(d0 + vd * t) < limit)
@@ -357,6 +364,7 @@ def longitudinal_check(
         rears, rear_now, same = kin.rear_same, kin.rear_same_now, True
     gap_now = s0 - clearance
     passed = -2.0 * clearance  # a gap below this: the entity is wholly behind the ego's rear
+    accelerations = (p.accelerate, p.keep, p.decelerate, p.stop)
     if same:
         min_now = rear_now - front
         if min_now < 0.0:
@@ -385,9 +393,14 @@ def longitudinal_check(
         dist, rear = dists[i], rears[i]
         worst_deficit = -math.inf
         crit = (gap_now, min_now + margin) if unsafe_now else (math.inf, 0.0)
+        # Wholly past it when it comes close: from then on, a time the ego is still wholly past it does not count.
+        past = (
+            enters > 0.0
+            and s0 + vs * enters - _ego_motion(kin.speed, accelerations[i], enters)[0] - clearance < passed
+        )
         for k in inner:
             gap = ahead[k] - dist[k] - clearance
-            if gap < passed:
+            if past and gap < passed:
                 continue  # the ego is past it by then (wholly ahead of it): not a front car to stop short of
             if same:
                 need = rear[k] - front
@@ -401,7 +414,7 @@ def longitudinal_check(
                     crit = (gap, need)
         end_deficit = 0.0
         gap = ahead[last] - dist[last] - clearance
-        if (close_end or unsafe_now) and gap >= passed:
+        if (close_end or unsafe_now) and not (past and gap < passed):
             if same:
                 need = rear[last] - front
                 need = (0.0 if need < 0.0 else need) + min_gap + margin

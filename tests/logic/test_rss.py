@@ -205,6 +205,23 @@ def test_crossing_traffic_that_reaches_the_corridor_behind_the_ego_is_no_front_c
     assert beside is not None and beside.unsafe[1]
     ahead = rss.longitudinal_check(kin, rss.Relative(40.0, 12.0, 0.0, -12.0), CAR, CAR, P, crossing=True)
     assert ahead is not None and ahead.unsafe[1]
+    # Stopping, the ego is still level with it when it comes close (-9.5 m at 0.80 s): it would be hit.
+    assert behind.unsafe[3] is False and rss.longitudinal_check(
+        rss.ego_kinematics(14.0, 1.0, P), rss.Relative(6.0, 12.0, 0.0, -12.0), CAR, CAR, P, crossing=True
+    ).unsafe[3]
+
+
+def test_an_ego_that_would_draw_past_an_entity_in_its_corridor_has_not_passed_it() -> None:
+    """A car standing 8 m ahead in the corridor, a 10 s horizon (samples 2.5 s apart): keeping on at 10 m/s the
+    ego is 22 m "past" it at the first sample, but it got there through the car."""
+    kin = rss.ego_kinematics(10.0, 10.0, P)
+    standing = rss.longitudinal_check(kin, rss.Relative(8.0, 0.0, 0.0, 0.0), CAR, CAR, P)
+    assert standing is not None and standing.unsafe[1] and standing.unsafe[0]
+    # Coming slowly into the corridor from the side (4 m left at 1 m/s: in from 1.64 s on, when the ego keeping on
+    # is level with it, a gap of 19 - 16.4 - 5 = -2.4 m): the samples, at which the ego is 11 m and more past it,
+    # are no proof of passing it clear.
+    side = rss.longitudinal_check(kin, rss.Relative(19.0, 4.0, 0.0, -1.0), CAR, CAR, P, crossing=True)
+    assert side is not None and side.unsafe[1]
 
 
 def _escape(gap: float, v_lead: float, *, d: float = 0.0, vd: float = 0.0, side: int = 1) -> bool:
