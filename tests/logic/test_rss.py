@@ -206,9 +206,12 @@ def test_crossing_traffic_that_reaches_the_corridor_behind_the_ego_is_no_front_c
     ahead = rss.longitudinal_check(kin, rss.Relative(40.0, 12.0, 0.0, -12.0), CAR, CAR, P, crossing=True)
     assert ahead is not None and ahead.unsafe[1]
     # Stopping, the ego is still level with it when it comes close (-9.5 m at 0.80 s): it would be hit.
-    assert behind.unsafe[3] is False and rss.longitudinal_check(
-        rss.ego_kinematics(14.0, 1.0, P), rss.Relative(6.0, 12.0, 0.0, -12.0), CAR, CAR, P, crossing=True
-    ).unsafe[3]
+    assert (
+        behind.unsafe[3] is False
+        and rss.longitudinal_check(
+            rss.ego_kinematics(14.0, 1.0, P), rss.Relative(6.0, 12.0, 0.0, -12.0), CAR, CAR, P, crossing=True
+        ).unsafe[3]
+    )
 
 
 def test_an_ego_that_would_draw_past_an_entity_in_its_corridor_has_not_passed_it() -> None:
