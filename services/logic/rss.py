@@ -234,10 +234,15 @@ class EgoKinematics:
     stop_end_dist: float
 
 
+def action_accelerations(p: RssParameters) -> tuple[float, float, float, float]:
+    """The ego's acceleration under accelerate, keep, decelerate and stop (the order of every per-action tuple)."""
+    return (p.accelerate, p.keep, p.decelerate, p.stop)
+
+
 def ego_kinematics(ego_speed: float, horizon_s: float, p: RssParameters) -> EgoKinematics:
     times = tuple(horizon_s * (i + 1) / _SAMPLES for i in range(_SAMPLES))
     dist, speeds, same, opposite = [], [], [], []
-    for a in (p.accelerate, p.keep, p.decelerate, p.stop):
+    for a in action_accelerations(p):
         motion = [_ego_motion(ego_speed, a, t) for t in times]
         dist.append(tuple(m[0] for m in motion))
         speeds.append(tuple(m[1] for m in motion))
@@ -364,7 +369,6 @@ def longitudinal_check(
         rears, rear_now, same = kin.rear_same, kin.rear_same_now, True
     gap_now = s0 - clearance
     passed = -2.0 * clearance  # a gap below this: the entity is wholly behind the ego's rear
-    accelerations = (p.accelerate, p.keep, p.decelerate, p.stop)
     if same:
         min_now = rear_now - front
         if min_now < 0.0:
@@ -396,7 +400,8 @@ def longitudinal_check(
         # Wholly past it when it comes close: from then on, a time the ego is still wholly past it does not count.
         past = (
             enters > 0.0
-            and s0 + vs * enters - _ego_motion(kin.speed, accelerations[i], enters)[0] - clearance < passed
+            and s0 + vs * enters - _ego_motion(kin.speed, action_accelerations(p)[i], enters)[0] - clearance
+            < passed
         )
         for k in inner:
             gap = ahead[k] - dist[k] - clearance

@@ -111,8 +111,8 @@ def test_a_changed_result_is_caught(fixture: dict[str, Any]) -> None:
     expected = [e for e in fixture["expected"] if e["session"] == fixture["sessions"][0]["name"]]
     assert _differences(expected, got) == []
     marginal = float.fromhex(got[0]["marginals"][0])
-    one_ulp = [dict(g) for g in got]
-    one_ulp[0] = {**got[0], "marginals": [float.hex(marginal + math.ulp(marginal)), *got[0]["marginals"][1:]]}
+    one_ulp = [{**got[0], "marginals": [float.hex(marginal + math.ulp(marginal)), *got[0]["marginals"][1:]]}]
+    one_ulp += got[1:]
     assert _differences(expected, one_ulp) == []
     assert first_difference(got, one_ulp) is not None
     beyond = float.hex(marginal + (MARGINAL_ULPS + 1) * math.ulp(marginal))

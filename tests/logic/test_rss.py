@@ -194,24 +194,24 @@ def test_crossing_traffic_on_its_way_out_of_the_corridor_is_out_of_the_way() -> 
 
 def test_crossing_traffic_that_reaches_the_corridor_behind_the_ego_is_no_front_car() -> None:
     kin = rss.ego_kinematics(14.0, 1.0, P)
-    # 12 m to the left, crossing towards the ego's line at 12 m/s: in the corridor (|d| < 2.3625 m) from 0.80 s
-    # on, the sample at 1.0 s. Its centre 2 m ahead of the ego's, it is then 2 - 14 - 5 = -17 m "ahead" keeping
-    # on (-16.25 m stopping): wholly behind the ego's rear (a gap below -2 * 5 m). It crosses behind the ego.
-    behind = rss.longitudinal_check(kin, rss.Relative(2.0, 12.0, 0.0, -12.0), CAR, CAR, P, crossing=True)
-    assert behind is not None and not any(behind.unsafe)
-    # 12 m ahead instead, it reaches the corridor where the ego's body is then (12 - 14 - 5 = -7 m: overlapping):
-    # keeping on is unsafe, as it is where it would still be ahead.
-    beside = rss.longitudinal_check(kin, rss.Relative(12.0, 12.0, 0.0, -12.0), CAR, CAR, P, crossing=True)
-    assert beside is not None and beside.unsafe[1]
-    ahead = rss.longitudinal_check(kin, rss.Relative(40.0, 12.0, 0.0, -12.0), CAR, CAR, P, crossing=True)
-    assert ahead is not None and ahead.unsafe[1]
-    # Stopping, the ego is still level with it when it comes close (-9.5 m at 0.80 s): it would be hit.
-    assert (
-        behind.unsafe[3] is False
-        and rss.longitudinal_check(
-            rss.ego_kinematics(14.0, 1.0, P), rss.Relative(6.0, 12.0, 0.0, -12.0), CAR, CAR, P, crossing=True
-        ).unsafe[3]
-    )
+
+    def check(s: float) -> rss.LongitudinalVerdict:
+        verdict = rss.longitudinal_check(kin, rss.Relative(s, 12.0, 0.0, -12.0), CAR, CAR, P, crossing=True)
+        assert verdict is not None
+        return verdict
+
+    # 12 m to the left, crossing towards the ego's line at 12 m/s: in the corridor (|d| < 2.3625 m) from 0.803 s
+    # on (the sample at 1.0 s). Its centre 2 m ahead of the ego's: by 0.803 s the ego has gone 11.24 m keeping on
+    # and 9.31 m stopping (-6 m/s^2), gaps of -14.2 and -12.3 m, below -2 * 5 m: wholly past it, for every action.
+    # It crosses behind the ego.
+    assert not any(check(2.0).unsafe)
+    # 6 m ahead: keeping on the ego is past it (-10.2 m); braking (-3 m/s^2: 10.28 m, a gap of -9.3 m) or stopping
+    # (-8.3 m) it is still level with it and would be hit.
+    assert check(6.0).unsafe == (False, False, True, True)
+    # 12 m ahead it reaches the corridor beside the ego keeping on (-4.2 m: the bodies overlap), 40 m ahead in
+    # front of it: keeping on is unsafe either way.
+    assert check(12.0).unsafe[1]
+    assert check(40.0).unsafe[1]
 
 
 def test_an_ego_that_would_draw_past_an_entity_in_its_corridor_has_not_passed_it() -> None:
